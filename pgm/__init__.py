@@ -1,0 +1,13 @@
+"""pgm: the modelling language and exact inference for discrete chains.
+
+The functional chain engine (:func:`forward_backward`, :func:`log_likelihood`, :func:`viterbi`,
+:func:`sample_paths`), the TraceEnum path for any Pyro model (:mod:`pgm.enum`) and rendering of
+networks (:mod:`pgm.render`). ``pgm`` knows nothing about policies.
+"""
+
+from . import enum
+from .chain import Posterior, forward_backward, log_likelihood, sample_paths, viterbi
+from .errors import ModelError
+
+__all__ = ["ModelError", "Posterior", "enum", "forward_backward", "log_likelihood",
+           "sample_paths", "viterbi"]

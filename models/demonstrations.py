@@ -1,0 +1,283 @@
+"""Demonstrations: the observed trajectories (and, for simulated data, the hidden truth).
+
+Files: ``.npz`` (arrays plus a JSON header, loaded without pickle) or ``.csv`` with columns
+``trajectory,time,observation`` (``y0,y1,...`` for vector observations) and optional
+``state,action``; a first comment line ``# pgm {json}`` carries the metadata, e.g. the model
+description that lets ``pgm fit`` run on the file alone. Writes are atomic (temporary file,
+then rename).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from pgm.errors import ModelError
+
+__all__ = ["Demonstrations", "atomic_write"]
+
+_CSV_MAGIC = "# pgm "
+
+
+def atomic_write(path: str | os.PathLike, write) -> None:
+    """Call ``write(file_object)`` on a temporary file beside ``path``, then rename it over."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".",
+                               prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _as_sequence(x, trajectory: int, what: str) -> Tensor:
+    try:
+        t = torch.as_tensor(np.asarray(x))
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"trajectory {trajectory}: {what} is not a numeric array") from exc
+    if t.dtype == torch.bool or t.is_complex():
+        raise ModelError(f"trajectory {trajectory}: {what} has dtype {t.dtype}; expected "
+                         f"integers or floats")
+    if t.is_floating_point() and t.dim() == 1 and what != "observations":
+        raise ModelError(f"trajectory {trajectory}: {what} must be integers, got {t.dtype}")
+    return t.to(torch.float64) if t.is_floating_point() else t.to(torch.long)
+
+
+class Demonstrations:
+    """A list of observed trajectories of possibly different lengths.
+
+    Args:
+        observations: one sequence per trajectory: 1-D ints (-1 = missing) for discrete
+            observations, or (T, d) floats (NaN row = missing) for continuous ones.
+        states: optional true state sequences (same lengths), e.g. from simulation.
+        actions: optional true action sequences (same lengths; the last carries no information).
+        meta: optional JSON-able dict, e.g. ``{"model": PolicyRecognition.describe()}``.
+    """
+
+    def __init__(self, observations: Sequence, states: Sequence | None = None,
+                 actions: Sequence | None = None, meta: dict | None = None):
+        if isinstance(observations, (Tensor, np.ndarray)) and observations.ndim == 1:
+            observations = [observations]
+        observations = list(observations)
+        if not observations:
+            raise ModelError("Demonstrations need at least one trajectory")
+        self.observations = [_as_sequence(y, b, "observations") for b, y in enumerate(observations)]
+        kinds = {(y.is_floating_point(), y.dim(), tuple(y.shape[1:])) for y in self.observations}
+        if len(kinds) != 1:
+            raise ModelError(f"all trajectories must have observations of one kind (ints, or "
+                             f"float vectors of one size); found {sorted(kinds)}")
+        for b, y in enumerate(self.observations):
+            if len(y) == 0:
+                raise ModelError(f"trajectory {b} is empty; every trajectory needs at least one "
+                                 f"time step (use -1 / NaN for a missing observation)")
+            if not y.is_floating_point() and y.dim() != 1:
+                raise ModelError(f"trajectory {b}: integer observations must be 1-D, got shape "
+                                 f"{tuple(y.shape)}")
+            if y.is_floating_point() and y.dim() != 2:
+                raise ModelError(f"trajectory {b}: float observations must be (T, d), got shape "
+                                 f"{tuple(y.shape)}; reshape 1-D values to (T, 1)")
+        self.states = self._truth(states, "states")
+        self.actions = self._truth(actions, "actions")
+        self.meta = dict(meta or {})
+
+    def _truth(self, seqs, what: str) -> list[Tensor] | None:
+        if seqs is None:
+            return None
+        seqs = [_as_sequence(x, b, what) for b, x in enumerate(seqs)]
+        if len(seqs) != len(self.observations):
+            raise ModelError(f"{len(seqs)} {what} sequences for {len(self.observations)} "
+                             f"trajectories")
+        for b, (x, y) in enumerate(zip(seqs, self.observations, strict=True)):
+            if x.shape != (len(y),):
+                raise ModelError(f"trajectory {b}: {what} has shape {tuple(x.shape)} but there "
+                                 f"are {len(y)} observations")
+        return seqs
+
+    # ----------------------------------------------------------------------------- views
+    def __len__(self) -> int:
+        return len(self.observations)
+
+    def __getitem__(self, index) -> Demonstrations:
+        """A subset of trajectories (an int, slice or list of ints)."""
+        idx = [index] if isinstance(index, int) else (
+            range(len(self))[index] if isinstance(index, slice) else list(index))
+        pick = [self.observations[i] for i in idx]
+        return Demonstrations(pick,
+                              None if self.states is None else [self.states[i] for i in idx],
+                              None if self.actions is None else [self.actions[i] for i in idx],
+                              self.meta)
+
+    @property
+    def lengths(self) -> Tensor:
+        """(B,) int64 number of time steps per trajectory."""
+        return torch.tensor([len(y) for y in self.observations], dtype=torch.long)
+
+    @property
+    def discrete(self) -> bool:
+        return not self.observations[0].is_floating_point()
+
+    def padded(self) -> Tensor:
+        """Observations padded to (B, T) int64 with -1, or (B, T, d) float64 with NaN."""
+        fill = float("nan") if not self.discrete else -1
+        return torch.nn.utils.rnn.pad_sequence(self.observations, batch_first=True,
+                                               padding_value=fill)
+
+    def visited(self, n_states: int) -> Tensor:
+        """(S,) bool: states where the true agent took an informative action (t < T - 1)."""
+        if self.states is None:
+            raise ModelError("these demonstrations carry no true states (only simulated data do)")
+        seen = torch.zeros(n_states, dtype=torch.bool)
+        for s in self.states:
+            seen[s[:-1]] = True
+        return seen
+
+    def __repr__(self) -> str:
+        lengths = self.lengths
+        kind = "discrete" if self.discrete else f"{self.observations[0].shape[1]}-d"
+        return (f"Demonstrations({len(self)} trajectories, {kind} observations, lengths "
+                f"{int(lengths.min())}..{int(lengths.max())}, "
+                f"{'with' if self.states is not None else 'no'} true states)")
+
+    # ----------------------------------------------------------------------------- files
+    def save(self, path: str | os.PathLike) -> None:
+        """Write to ``.npz`` or ``.csv`` (by suffix), atomically."""
+        path = Path(path)
+        if path.suffix == ".npz":
+            arrays = {"observations": torch.cat(self.observations).numpy(),
+                      "lengths": self.lengths.numpy(),
+                      "meta": np.array(json.dumps(self.meta))}
+            for name in ("states", "actions"):
+                seqs = getattr(self, name)
+                if seqs is not None:
+                    arrays[name] = torch.cat(seqs).numpy()
+            atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
+        elif path.suffix == ".csv":
+            atomic_write(path, lambda f: f.write(self._csv_text().encode()))
+        else:
+            raise ModelError(f"unknown demonstrations format {path.suffix!r} for {path}; use "
+                             f".npz or .csv")
+
+    def _csv_text(self) -> str:
+        out = io.StringIO()
+        out.write(_CSV_MAGIC + json.dumps(self.meta) + "\n")
+        writer = csv.writer(out, lineterminator="\n")
+        value_cols = ["observation"] if self.discrete else \
+            [f"y{i}" for i in range(self.observations[0].shape[1])]
+        truth = [n for n in ("state", "action") if getattr(self, n + "s") is not None]
+        writer.writerow(["trajectory", "time", *value_cols, *truth])
+        for b, y in enumerate(self.observations):
+            for t in range(len(y)):
+                values = [int(y[t])] if self.discrete else [repr(float(v)) for v in y[t]]
+                extra = [int(getattr(self, n + "s")[b][t]) for n in truth]
+                writer.writerow([b, t, *values, *extra])
+        return out.getvalue()
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> Demonstrations:
+        """Read a file written by :meth:`save` (or a hand-made CSV with the same columns)."""
+        path = Path(path)
+        if not path.exists():
+            raise ModelError(f"no such demonstrations file: {path}")
+        if path.suffix == ".npz":
+            return cls._load_npz(path)
+        if path.suffix == ".csv":
+            return cls._load_csv(path)
+        raise ModelError(f"unknown demonstrations format {path.suffix!r} for {path}; use "
+                         f".npz or .csv")
+
+    @classmethod
+    def _load_npz(cls, path: Path) -> Demonstrations:
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+            raise ModelError(f"{path} is not a readable demonstrations .npz file ({exc})") from exc
+        for key in ("observations", "lengths"):
+            if key not in arrays:
+                raise ModelError(f"{path} has no {key!r} array; it was not written by "
+                                 f"Demonstrations.save")
+        lengths = arrays["lengths"].astype(np.int64)
+        if (lengths < 1).any() or lengths.sum() != len(arrays["observations"]):
+            raise ModelError(f"{path}: lengths (sum {int(lengths.sum())}) disagree with the "
+                             f"{len(arrays['observations'])} stored observations")
+        split = np.cumsum(lengths)[:-1]
+
+        def parts(key):
+            return None if key not in arrays else np.split(arrays[key], split)
+
+        try:
+            meta = json.loads(str(arrays["meta"])) if "meta" in arrays else {}
+        except json.JSONDecodeError as exc:
+            raise ModelError(f"{path}: corrupt metadata ({exc})") from exc
+        return cls(parts("observations"), parts("states"), parts("actions"), meta)
+
+    @classmethod
+    def _load_csv(cls, path: Path) -> Demonstrations:
+        text = path.read_text()
+        meta = {}
+        if text.startswith(_CSV_MAGIC):
+            header, _, text = text.partition("\n")
+            try:
+                meta = json.loads(header[len(_CSV_MAGIC):])
+            except json.JSONDecodeError as exc:
+                raise ModelError(f"{path}, line 1: corrupt metadata ({exc})") from exc
+        rows = list(csv.reader(io.StringIO(text)))
+        if not rows or rows[0][:2] != ["trajectory", "time"]:
+            raise ModelError(f"{path}: expected a header 'trajectory,time,observation' "
+                             f"(or y0,y1,...; optional state,action)")
+        columns, body = rows[0], [r for r in rows[1:] if r]
+        value_cols = [i for i, c in enumerate(columns) if c == "observation" or
+                      (c.startswith("y") and c[1:].isdigit())]
+        if not value_cols:
+            raise ModelError(f"{path}: no 'observation' or 'y0, y1, ...' column")
+        discrete = columns[value_cols[0]] == "observation"
+        traj: dict[int, dict[str, list]] = {}
+        for line, row in enumerate(body, start=2):
+            if len(row) != len(columns):
+                raise ModelError(f"{path}, line {line}: {len(row)} fields, expected "
+                                 f"{len(columns)} ({','.join(columns)})")
+            try:
+                b, t = int(row[0]), int(row[1])
+                values = [float(row[i]) if row[i] != "" else float("nan") for i in value_cols]
+                extra = {c: int(row[i]) for i, c in enumerate(columns) if c in ("state", "action")}
+            except ValueError as exc:
+                raise ModelError(f"{path}, line {line}: {exc}") from exc
+            rec = traj.setdefault(b, {"time": [], "y": [], "state": [], "action": []})
+            if t != len(rec["time"]):
+                raise ModelError(f"{path}, line {line}: trajectory {b} jumps to time {t}, "
+                                 f"expected {len(rec['time'])} (rows must be in time order)")
+            rec["time"].append(t)
+            if discrete:
+                v = values[0]
+                if v != v:
+                    v = -1.0
+                if v != int(v):
+                    raise ModelError(f"{path}, line {line}: observation {v} is not an integer")
+                rec["y"].append(int(v))
+            else:
+                rec["y"].append(values)
+            for c, v in extra.items():
+                rec[c].append(v)
+        if not traj:
+            raise ModelError(f"{path}: no data rows")
+        ids = sorted(traj)
+        if ids != list(range(len(ids))):
+            raise ModelError(f"{path}: trajectory ids must be 0..{len(ids) - 1}, got {ids[:10]}")
+        obs = [np.asarray(traj[b]["y"], dtype=np.int64 if discrete else np.float64) for b in ids]
+        truth = {c: [traj[b][c] for b in ids] if c in columns else None
+                 for c in ("state", "action")}
+        return cls(obs, truth["state"], truth["action"], meta)

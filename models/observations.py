@@ -1,0 +1,217 @@
+"""Observation models p(y_t | s_t): the shaded nodes of the Figure 3.1 network.
+
+Each model is a small class with four duties:
+
+* ``log_likelihood(y)``: (B, T, S) ``log p(y_bt | s)`` from padded observations ``y``, 0 where
+  an observation is missing (a missing observation has likelihood 1 under every state);
+* ``distribution(states)``: the torch distribution of ``y`` given a tensor of states, for the
+  Pyro program (batch shape = ``states.shape``);
+* ``sample(states, generator)``: draws ``y`` for a 1-D tensor of states;
+* ``describe()``: a JSON-able dict that :func:`observation_from_description` turns back into
+  the model.
+
+Discrete observations are int64 with ``-1`` for a missing one; continuous ones are (..., d)
+float64 with a NaN row for a missing one. Padding uses the same marker.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+
+import torch
+from pyro.distributions import Categorical, Independent, Normal
+from pyro.distributions import TorchDistribution as Distribution
+from torch import Tensor
+
+from pgm.draws import categorical
+from pgm.errors import ModelError
+
+from .environments import Environment
+
+__all__ = ["ObservationModel", "TabularObservation", "ExactObservation", "NeighborNoise",
+           "GaussianObservation", "observation_from_description"]
+
+
+class ObservationModel(ABC):
+    """Base class: ``p(y | s)`` for ``n_states`` hidden states."""
+
+    #: True for integer observations (``-1`` = missing), False for real vectors (NaN = missing).
+    discrete: bool = True
+    n_states: int
+
+    @abstractmethod
+    def log_likelihood(self, y: Tensor) -> Tensor:
+        """(B, T, S) log p(y[b, t] | s), 0 where missing; ``y`` is (B, T) or (B, T, d)."""
+
+    @abstractmethod
+    def distribution(self, states: Tensor) -> Distribution:
+        """The distribution of one observation given ``states`` (any shape)."""
+
+    @abstractmethod
+    def sample(self, states: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """Observations for a 1-D tensor of states: (n,) int64 or (n, d) float64."""
+
+    @abstractmethod
+    def describe(self) -> dict:
+        """A JSON-able description (see :func:`observation_from_description`)."""
+
+    def missing(self, y: Tensor) -> Tensor:
+        """(B, T) bool: where ``y`` holds the missing marker."""
+        return y < 0 if self.discrete else torch.isnan(y).any(-1)
+
+    def fill_missing(self, y: Tensor) -> Tensor:
+        """``y`` with missing entries replaced by a valid placeholder (for masked Pyro sites)."""
+        return y.clamp(min=0) if self.discrete else torch.nan_to_num(y, nan=0.0)
+
+    @abstractmethod
+    def check(self, y: Tensor, trajectory: int) -> None:
+        """Raise ModelError if one trajectory's observations (T,) or (T, d) are out of range."""
+
+
+class TabularObservation(ObservationModel):
+    """Discrete observations from a table: ``p(y = k | s) = probs[s, k]``.
+
+    Args:
+        probs: (S, Y) array-like, non-negative rows summing to one.
+    """
+
+    discrete = True
+
+    def __init__(self, probs):
+        probs = torch.as_tensor(probs, dtype=torch.float64)
+        if probs.dim() != 2 or probs.shape[0] == 0 or probs.shape[1] == 0:
+            raise ModelError(f"observation probs must be a non-empty (S, Y) table, got shape "
+                             f"{tuple(probs.shape)}")
+        if not torch.isfinite(probs).all() or (probs < 0).any():
+            s = int((~torch.isfinite(probs) | (probs < 0)).nonzero()[0, 0])
+            raise ModelError(f"observation probs row {s} has a negative or non-finite entry: "
+                             f"{probs[s].tolist()}")
+        sums = probs.sum(-1)
+        bad = (sums - 1).abs() > 1e-8
+        if bad.any():
+            s = int(bad.nonzero()[0, 0])
+            raise ModelError(f"observation probs row {s} (state {s}) sums to {float(sums[s])!r},"
+                             f" not 1; normalise each row p(y | s)")
+        self.probs = probs
+        self.n_states, self.n_symbols = probs.shape
+        self._log_probs_t = probs.log().T.contiguous()  # (Y, S)
+
+    def log_likelihood(self, y: Tensor) -> Tensor:
+        y = torch.as_tensor(y)
+        table = self._log_probs_t[y.clamp(min=0)]
+        return torch.where((y < 0)[..., None], torch.zeros((), dtype=table.dtype), table)
+
+    def distribution(self, states: Tensor) -> Distribution:
+        return Categorical(probs=self.probs[states])
+
+    def sample(self, states: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        return categorical(self.probs[states], generator)
+
+    def check(self, y: Tensor, trajectory: int) -> None:
+        if y.dim() != 1 or y.is_floating_point():
+            raise ModelError(f"trajectory {trajectory}: discrete observations must be a 1-D "
+                             f"integer sequence, got dtype {y.dtype} and shape {tuple(y.shape)}")
+        bad = (y < -1) | (y >= self.n_symbols)
+        if bad.any():
+            t = int(bad.nonzero()[0, 0])
+            raise ModelError(f"trajectory {trajectory}, time step {t}: observation {int(y[t])} "
+                             f"is outside 0..{self.n_symbols - 1} (use -1 for a missing one)")
+
+    def describe(self) -> dict:
+        return {"kind": "tabular", "probs": self.probs.tolist()}
+
+
+class ExactObservation(TabularObservation):
+    """The state itself is observed: ``y_t = s_t`` (a fully observed Markov chain)."""
+
+    def __init__(self, env: Environment):
+        super().__init__(torch.eye(env.n_states, dtype=torch.float64))
+
+    def describe(self) -> dict:
+        return {"kind": "exact"}
+
+
+class NeighborNoise(TabularObservation):
+    """The observed cell is the true one with probability ``p_correct``, else a uniformly chosen
+    neighbour of it (``env.neighbors``); a state without neighbours is always observed exactly.
+    """
+
+    def __init__(self, env: Environment, p_correct: float):
+        if env.neighbors is None:
+            raise ModelError("NeighborNoise needs an environment with .neighbors (a spatial one, "
+                             "such as GridWorld); use TabularObservation for others")
+        p_correct = float(p_correct)
+        if not 0.0 <= p_correct <= 1.0:
+            raise ModelError(f"p_correct must lie in [0, 1], got {p_correct}")
+        S = env.n_states
+        adjacency = torch.zeros(S, S, dtype=torch.float64)
+        edges = torch.as_tensor(env.neighbors, dtype=torch.long).reshape(-1, 2)
+        adjacency[edges[:, 0], edges[:, 1]] = 1.0
+        adjacency[edges[:, 1], edges[:, 0]] = 1.0
+        degree = adjacency.sum(-1, keepdim=True)
+        noise = torch.where(degree > 0, adjacency / degree.clamp(min=1), torch.eye(S))
+        self.p_correct = p_correct
+        super().__init__(p_correct * torch.eye(S, dtype=torch.float64) + (1 - p_correct) * noise)
+
+    def describe(self) -> dict:
+        return {"kind": "neighbor_noise", "p_correct": self.p_correct}
+
+
+class GaussianObservation(ObservationModel):
+    """Real observations in coordinate space: ``y_t ~ N(coords[s_t], sigma^2 I)``, y (d,)."""
+
+    discrete = False
+
+    def __init__(self, env: Environment, sigma: float):
+        if env.coords is None:
+            raise ModelError("GaussianObservation needs an environment with .coords (S, d)")
+        sigma = float(sigma)
+        if not (sigma > 0 and math.isfinite(sigma)):
+            raise ModelError(f"sigma must be a positive finite number, got {sigma}")
+        self.coords = torch.as_tensor(env.coords, dtype=torch.float64)
+        self.sigma = sigma
+        self.n_states, self.dim = self.coords.shape
+
+    def log_likelihood(self, y: Tensor) -> Tensor:
+        y = torch.as_tensor(y, dtype=torch.float64)
+        sq = ((y.unsqueeze(-2) - self.coords) ** 2).sum(-1)  # (B, T, S)
+        ll = -0.5 * sq / self.sigma**2 - self.dim * math.log(self.sigma * math.sqrt(2 * math.pi))
+        return torch.where(self.missing(y)[..., None], torch.zeros((), dtype=ll.dtype), ll)
+
+    def distribution(self, states: Tensor) -> Distribution:
+        return Independent(Normal(self.coords[states], self.sigma), 1)
+
+    def sample(self, states: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        noise = torch.randn(states.shape + (self.dim,), dtype=torch.float64, generator=generator)
+        return self.coords[states] + self.sigma * noise
+
+    def check(self, y: Tensor, trajectory: int) -> None:
+        if y.dim() != 2 or y.shape[1] != self.dim or not y.is_floating_point():
+            raise ModelError(f"trajectory {trajectory}: Gaussian observations must be a (T, "
+                             f"{self.dim}) float array, got shape {tuple(y.shape)}")
+        partial = torch.isnan(y).any(-1) & ~torch.isnan(y).all(-1)
+        bad = partial | torch.isinf(y).any(-1)
+        if bad.any():
+            t = int(bad.nonzero()[0, 0])
+            raise ModelError(f"trajectory {trajectory}, time step {t}: observation "
+                             f"{y[t].tolist()} is infinite or partly NaN (a missing observation "
+                             f"is a row of NaN)")
+
+    def describe(self) -> dict:
+        return {"kind": "gaussian", "sigma": self.sigma}
+
+
+def observation_from_description(description: dict, env: Environment) -> ObservationModel:
+    """Rebuild an observation model from :meth:`ObservationModel.describe` and its environment."""
+    kind = description.get("kind")
+    if kind == "tabular":
+        return TabularObservation(description["probs"])
+    if kind == "exact":
+        return ExactObservation(env)
+    if kind == "neighbor_noise":
+        return NeighborNoise(env, description["p_correct"])
+    if kind == "gaussian":
+        return GaussianObservation(env, description["sigma"])
+    raise ModelError(f"unknown observation model kind {kind!r}; expected tabular, exact, "
+                     f"neighbor_noise or gaussian")

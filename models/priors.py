@@ -1,0 +1,98 @@
+"""Priors over deterministic policies ``pi`` (S,) and the M-steps they imply.
+
+A prior is a small class with two methods:
+
+* ``log_prob(policy, n_actions) -> float``: ``log p(pi)``;
+* ``m_step(Q, current) -> (S,) policy``: ``argmax_pi sum_s Q[s, pi[s]] + log p(pi)`` (or any
+  policy that does not lower that objective below ``current``'s), given the expected
+  complete-data log-likelihood table ``Q`` (S, A) from the E-step.
+
+With a prior, EM is generalised EM: the log posterior ``log p(y | pi) + log p(pi)`` never
+decreases. A factorised prior decouples the M-step per state.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+
+import torch
+from torch import Tensor
+
+from pgm.errors import ModelError
+
+__all__ = ["Prior", "Factorised", "Uniform", "Categorical", "argmax_keep"]
+
+
+def argmax_keep(scores: Tensor, current: Tensor | None) -> Tensor:
+    """Per-row argmax of (S, A) ``scores`` that keeps ``current[s]`` wherever it ties the max.
+
+    Keeping the incumbent on ties makes EM stop instead of cycling between equal policies.
+    """
+    best = scores.argmax(-1)
+    if current is None:
+        return best
+    keep = scores.gather(-1, current[:, None]).squeeze(-1) >= scores.max(-1).values
+    return torch.where(keep, current, best)
+
+
+class Prior(ABC):
+    """Base class of priors over deterministic policies."""
+
+    @abstractmethod
+    def log_prob(self, policy: Tensor, n_actions: int) -> float:
+        """log p(pi) of an (S,) int policy."""
+
+    @abstractmethod
+    def m_step(self, Q: Tensor, current: Tensor | None = None) -> Tensor:
+        """argmax_pi sum_s Q[s, pi[s]] + log p(pi) (S,), not worse than ``current``."""
+
+
+class Factorised(Prior):
+    """``p(pi) = prod_s p_s(pi[s])``: the M-step is a per-state argmax of ``Q + log p_s``."""
+
+    @abstractmethod
+    def log_table(self, n_states: int, n_actions: int) -> Tensor:
+        """(S, A) table of ``log p_s(a)``."""
+
+    def log_prob(self, policy: Tensor, n_actions: int) -> float:
+        table = self.log_table(len(policy), n_actions)
+        return float(table.gather(-1, torch.as_tensor(policy)[:, None]).sum())
+
+    def m_step(self, Q: Tensor, current: Tensor | None = None) -> Tensor:
+        return argmax_keep(Q + self.log_table(*Q.shape), current)
+
+
+class Uniform(Factorised):
+    """Every policy equally likely, ``p(pi) = A^-S``: MAP = maximum likelihood."""
+
+    def log_table(self, n_states: int, n_actions: int) -> Tensor:
+        return torch.full((n_states, n_actions), -math.log(n_actions), dtype=torch.float64)
+
+
+class Categorical(Factorised):
+    """Independent per-state action preferences ``p(pi[s] = a) = probs[s, a]``.
+
+    Args:
+        probs: (A,) shared by all states, or (S, A) per state; rows must sum to one.
+    """
+
+    def __init__(self, probs):
+        probs = torch.as_tensor(probs, dtype=torch.float64)
+        if probs.dim() not in (1, 2) or probs.shape[-1] == 0:
+            raise ModelError(f"Categorical prior probs must be (A,) or (S, A), got shape "
+                             f"{tuple(probs.shape)}")
+        rows = probs.reshape(-1, probs.shape[-1])
+        bad = ~torch.isfinite(rows).all(-1) | (rows < 0).any(-1) | ((rows.sum(-1) - 1).abs() > 1e-8)
+        if bad.any():
+            r = int(bad.nonzero()[0, 0])
+            raise ModelError(f"Categorical prior row {r} is not a distribution: "
+                             f"{rows[r].tolist()}")
+        self.probs = probs
+
+    def log_table(self, n_states: int, n_actions: int) -> Tensor:
+        if self.probs.shape[-1] != n_actions or (self.probs.dim() == 2
+                                                 and self.probs.shape[0] != n_states):
+            raise ModelError(f"Categorical prior has shape {tuple(self.probs.shape)}; the model "
+                             f"has S = {n_states} states and A = {n_actions} actions")
+        return self.probs.log().expand(n_states, n_actions)

@@ -1,0 +1,238 @@
+"""The policy-recognition model: the Bayesian network of Figure 3.1, declared once.
+
+    s_1 ~ p1,   a_t ~ pi[s_t, :] (a_t = pi[s_t] when deterministic),
+    s_{t+1} ~ T[a_t, s_t, :],   y_t ~ p(y | s_t)
+
+    p(s, y | pi) = p1(s_1) prod_{t<T} P_pi[s_t, s_{t+1}] prod_t p(y_t | s_t),
+    P_pi[s, s'] = sum_a pi[s, a] T[a, s, s'].
+
+One declaration yields two exact engines that agree to float64 precision:
+
+* :meth:`PolicyRecognition.pyro_model`, a Pyro program with enumerated states and actions
+  (inference through :mod:`pgm.enum`; drawn by :mod:`pgm.render`);
+* :meth:`PolicyRecognition.potentials`, the chain potentials of the marginal state chain
+  (actions summed out) for the fast engine :func:`pgm.forward_backward`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import pyro
+import pyro.distributions as dist
+import torch
+from torch import Tensor
+
+import pgm
+from pgm.draws import categorical
+from pgm.errors import ModelError
+
+from .demonstrations import Demonstrations
+from .environments import Environment, environment_from_description
+from .observations import ObservationModel, observation_from_description
+from .policies import action_probabilities, policy_transitions
+
+__all__ = ["Potentials", "PolicyRecognition", "model_from_description"]
+
+_ENUM = {"enumerate": "parallel"}
+
+
+class Potentials(NamedTuple):
+    """Chain potentials for :func:`pgm.forward_backward` (unpack with ``*``)."""
+
+    log_init: Tensor  # (S,)
+    log_trans: Tensor  # (S, S)
+    log_obs: Tensor  # (B, T, S)
+    lengths: Tensor  # (B,)
+
+
+class PolicyRecognition:
+    """Hidden states, policy-driven actions and noisy observations in a known environment.
+
+    Args:
+        env: the :class:`~models.Environment` (transitions ``T[a, s, s']``).
+        observation: an :class:`~models.observations.ObservationModel` over ``env``'s states.
+        initial: (S,) probabilities of the first state; default uniform.
+    """
+
+    def __init__(self, env: Environment, observation: ObservationModel, initial=None):
+        if observation.n_states != env.n_states:
+            raise ModelError(f"the observation model has {observation.n_states} states but the "
+                             f"environment has {env.n_states}")
+        S = env.n_states
+        if initial is None:
+            initial = torch.full((S,), 1.0 / S, dtype=torch.float64)
+        initial = torch.as_tensor(initial, dtype=torch.float64)
+        if initial.shape != (S,):
+            raise ModelError(f"initial must be an ({S},) probability vector, got shape "
+                             f"{tuple(initial.shape)}")
+        if not torch.isfinite(initial).all() or (initial < 0).any() or \
+                abs(float(initial.sum()) - 1) > 1e-8:
+            raise ModelError(f"initial must be non-negative and sum to 1, got sum "
+                             f"{float(initial.sum())!r} (entries {initial.tolist()[:8]}...)")
+        self.env = env
+        self.observation = observation
+        self.initial = initial
+
+    @property
+    def n_states(self) -> int:
+        return self.env.n_states
+
+    @property
+    def n_actions(self) -> int:
+        return self.env.n_actions
+
+    def with_initial(self, initial) -> PolicyRecognition:
+        """The same model with another initial distribution (S,)."""
+        return PolicyRecognition(self.env, self.observation, initial)
+
+    def action_probabilities(self, policy) -> Tensor:
+        """(S, A) ``p(a | s)`` of a deterministic (S,) or stochastic (S, A) policy."""
+        return action_probabilities(policy, self.n_states, self.n_actions)
+
+    def transition_matrix(self, policy) -> Tensor:
+        """(S, S) state chain ``P_pi[s, s'] = sum_a pi[s, a] T[a, s, s']``."""
+        return policy_transitions(self.env.transitions, self.action_probabilities(policy))
+
+    # ------------------------------------------------------------------ data
+    def check(self, demos: Demonstrations) -> None:
+        """Raise ModelError if the demonstrations do not fit this observation model."""
+        if not isinstance(demos, Demonstrations):
+            raise ModelError(f"expected Demonstrations, got {type(demos).__name__}")
+        if demos.discrete != self.observation.discrete:
+            kind = "discrete (int)" if self.observation.discrete else "continuous (float)"
+            raise ModelError(f"the observation model expects {kind} observations; the "
+                             f"demonstrations hold the other kind")
+        for b, y in enumerate(demos.observations):
+            self.observation.check(y, b)
+
+    def observation_log_likelihood(self, demos: Demonstrations) -> Tensor:
+        """(B, T, S) ``log p(y_bt | s)`` of padded observations, 0 where missing or padding."""
+        self.check(demos)
+        return self.observation.log_likelihood(demos.padded())
+
+    def potentials(self, demos: Demonstrations, policy) -> Potentials:
+        """Chain potentials of the marginal state chain under ``policy``."""
+        log_trans = self.transition_matrix(policy).log()
+        return Potentials(self.initial.log(), log_trans, self.observation_log_likelihood(demos),
+                          demos.lengths)
+
+    def log_likelihood(self, demos: Demonstrations, policy) -> Tensor:
+        """(B,) ``log p(y_b | pi)`` by the fast engine."""
+        return pgm.log_likelihood(*self.potentials(demos, policy))
+
+    def posterior(self, demos: Demonstrations, policy) -> pgm.Posterior:
+        """Exact state posterior under ``policy`` by the fast engine."""
+        return pgm.forward_backward(*self.potentials(demos, policy))
+
+    # ------------------------------------------------------------------ Pyro program
+    def pyro_model(self, demos: Demonstrations, policy, *, initial_tilt: Tensor | None = None,
+                   transition_tilt: Tensor | None = None,
+                   action_tilt: Tensor | None = None) -> None:
+        """The Figure 3.1 network as a Pyro program over a plate of trajectories.
+
+        Sites: ``s_t`` (enumerated states, (B,)), ``a_t`` for t < T_b - 1 (enumerated actions),
+        ``y_t`` (observed; masked where missing). Past a trajectory's length the state stays put
+        with probability one and the action is fixed, so padding contributes factor 1.
+
+        The optional tilts add log potentials ``initial_tilt[s_1]`` (S,),
+        ``transition_tilt[s_t, s_{t+1}]`` (S, S) and ``action_tilt[s_t, a_t]`` (S, A); at zero they
+        leave the model unchanged, and the gradient of :func:`pgm.enum.log_likelihood` with
+        respect to them is the expected initial, transition and state-action counts (the
+        E-step of EM on this path).
+        """
+        self.check(demos)
+        probs = self.action_probabilities(policy)
+        trans = self.env.transitions
+        y = demos.padded()
+        observed = ~self.observation.missing(y)
+        y = self.observation.fill_missing(y)
+        B, T = y.shape[:2]
+        valid = torch.arange(T) < demos.lengths[:, None]  # (B, T): s_t exists
+        stay = torch.eye(self.n_states, dtype=torch.float64)
+        fixed_action = torch.nn.functional.one_hot(torch.tensor(0), self.n_actions).double()
+        with pyro.plate("trajectories", B, dim=-1):
+            s = pyro.sample("s_0", dist.Categorical(self.initial), infer=_ENUM)
+            if initial_tilt is not None:
+                pyro.factor("tilt_s_0", initial_tilt[s])
+            self._observe(0, s, y, observed)
+            for t in pyro.markov(range(1, T)):
+                step = valid[:, t, None]  # a_{t-1} and s_t exist
+                a = pyro.sample(f"a_{t - 1}",
+                                dist.Categorical(torch.where(step, probs[s], fixed_action)),
+                                infer=_ENUM)
+                if action_tilt is not None:
+                    pyro.factor(f"tilt_a_{t - 1}", action_tilt[s, a] * valid[:, t])
+                s_next = pyro.sample(f"s_{t}",
+                                     dist.Categorical(torch.where(step, trans[a, s], stay[s])),
+                                     infer=_ENUM)
+                if transition_tilt is not None:
+                    pyro.factor(f"tilt_s_{t}", transition_tilt[s, s_next] * valid[:, t])
+                self._observe(t, s_next, y, observed)
+                s = s_next
+
+    @staticmethod
+    def stack_states(sites: dict[str, Tensor], demos: Demonstrations) -> Tensor:
+        """Stack the ``s_t`` entries of a :mod:`pgm.enum` result to (B, T, ...) and blank padding.
+
+        Marginals (B, T, S) get zeros past each length; state values (B, T) get -1.
+        """
+        states = pgm.enum.stack_sites(sites, "s")
+        valid = torch.arange(states.shape[1]) < demos.lengths[:, None]
+        if states.is_floating_point():
+            return states * valid[..., None]
+        return torch.where(valid, states, torch.full_like(states, -1))
+
+    def _observe(self, t: int, s: Tensor, y: Tensor, observed: Tensor) -> None:
+        pyro.sample(f"y_{t}", self.observation.distribution(s).mask(observed[:, t]),
+                    obs=y[:, t])
+
+    # ------------------------------------------------------------------ simulation
+    def simulate(self, policy, n_trajectories: int, length: int,
+                 seed: int | None = None) -> Demonstrations:
+        """Draw trajectories from the model: states, actions and observations.
+
+        Returns Demonstrations with ``states`` and ``actions`` (the last action of each
+        trajectory is drawn too; it carries no information) and this model's description in
+        ``meta["model"]``, so the data can be fitted from the file alone.
+        """
+        for name, value in (("n_trajectories", n_trajectories), ("length", length)):
+            if not isinstance(value, int) or value < 1:
+                raise ModelError(f"{name} must be a positive integer, got {value!r}")
+        probs = self.action_probabilities(policy)
+        gen = torch.Generator()
+        gen.manual_seed(seed if seed is not None else torch.seed())
+        B, T = n_trajectories, length
+        states = torch.empty(B, T, dtype=torch.long)
+        actions = torch.empty(B, T, dtype=torch.long)
+        s = categorical(self.initial.expand(B, -1), gen)
+        for t in range(T):
+            states[:, t] = s
+            a = categorical(probs[s], gen)
+            actions[:, t] = a
+            if t + 1 < T:
+                s = categorical(self.env.transitions[a, s], gen)
+        obs = self.observation.sample(states.reshape(-1), gen)
+        obs = obs.reshape((B, T) + obs.shape[1:])
+        return Demonstrations(list(obs), list(states), list(actions),
+                              meta={"model": self.describe(), "seed": seed})
+
+    # ------------------------------------------------------------------ description
+    def describe(self) -> dict:
+        """A JSON-able description; :func:`model_from_description` rebuilds the model."""
+        return {"environment": self.env.describe(), "observation": self.observation.describe(),
+                "initial": self.initial.tolist()}
+
+    def __repr__(self) -> str:
+        return (f"PolicyRecognition({self.env!r}, {type(self.observation).__name__}, "
+                f"S={self.n_states}, A={self.n_actions})")
+
+
+def model_from_description(description: dict) -> PolicyRecognition:
+    """Rebuild a :class:`PolicyRecognition` from :meth:`PolicyRecognition.describe`."""
+    try:
+        env = environment_from_description(description["environment"])
+        obs = observation_from_description(description["observation"], env)
+        return PolicyRecognition(env, obs, description.get("initial"))
+    except (KeyError, TypeError) as exc:
+        raise ModelError(f"incomplete model description: missing {exc}") from exc

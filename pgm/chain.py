@@ -1,0 +1,329 @@
+"""Exact inference on a discrete Markov chain with per-step evidence (an HMM's marginal chain).
+
+Everything here is a pure function of potentials, batched over ``B`` trajectories padded to a
+common length ``T``:
+
+* ``log_init``  (S,) or (B, S): log p(s_1 = s), or any log potential on the first state;
+* ``log_trans`` (S, S) or (B, S, S): log p(s_{t+1} = j | s_t = i) at ``[..., i, j]``;
+* ``log_obs``   (B, T, S): log p(y_t | s_t = s) (0 for a missing observation);
+* ``lengths``   (B,) int: the number of valid steps of each trajectory (default ``T``).
+
+Conventions: no transition before the first observation (``s_1 ~ init``), no end-state
+potential, entries past a trajectory's length are ignored. The recursions run in probability
+space with one scale factor per step (``c_t = p(y_t | y_<t)``), after subtracting the per-step
+maximum of ``log_obs`` and the global maxima of ``log_init``/``log_trans``, so they neither
+underflow nor overflow at any ``T``; ``log p(y) = sum_t log c_t + shifts``, summed once in float64.
+No autograd graph is built (cost: two matrix-vector products per step and O(B T S) memory).
+
+An impossible sequence (zero likelihood) raises :class:`pgm.ModelError` naming the trajectory
+and the first time step at which no state is possible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from .draws import categorical
+from .errors import ModelError
+
+__all__ = ["Posterior", "forward_backward", "log_likelihood", "viterbi", "sample_paths"]
+
+
+@dataclass(frozen=True)
+class Posterior:
+    """Exact posterior summaries of a batch of chains.
+
+    Attributes:
+        log_likelihood: (B,) log p(y_b), float64.
+        state_marginals: (B, T, S) p(s_t = s | y_b); rows past a trajectory's length are zero.
+        transition_counts: (S, S) sum over b and t of p(s_t = i, s_{t+1} = j | y_b).
+        initial_counts: (S,) sum over b of p(s_1 = s | y_b).
+    """
+
+    log_likelihood: Tensor
+    state_marginals: Tensor
+    transition_counts: Tensor
+    initial_counts: Tensor
+
+
+@dataclass(frozen=True)
+class _Chain:
+    """Validated, exponentiated potentials (private)."""
+
+    init: Tensor  # (B, S) exp(log_init - init_shift)
+    init_shift: Tensor  # (B,)
+    trans: Tensor  # (S, S) or (B, S, S) exp(log_trans - trans_shift)
+    trans_shift: Tensor  # () or (B,)
+    emis: Tensor  # (B, T, S) exp(log_obs - emis_shift), ones past the length
+    emis_shift: Tensor  # (B, T), zeros past the length
+    mask: Tensor  # (B, T) bool, t < length
+    lengths: Tensor  # (B,) int64
+    log_init: Tensor  # (B, S) as given (for Viterbi)
+    log_trans: Tensor  # (S, S) or (B, S, S) as given (for Viterbi)
+    log_obs: Tensor  # (B, T, S) as given, zeros past the length
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(self.emis.shape)  # type: ignore[return-value]
+
+    @property
+    def batched_trans(self) -> bool:
+        return self.trans.dim() == 3
+
+
+def _as_float(x, name: str) -> Tensor:
+    if isinstance(x, Tensor):
+        t = x
+    else:
+        try:
+            t = torch.as_tensor(x, dtype=torch.float64)
+        except (TypeError, ValueError, RuntimeError) as exc:
+            raise ModelError(f"{name} must be a numeric array, got {type(x).__name__}") from exc
+    if not t.is_floating_point():
+        t = t.to(torch.float64)
+    return t
+
+
+def _shifted_exp(x: Tensor, dims: tuple[int, ...]) -> tuple[Tensor, Tensor]:
+    """exp(x - max) with the max over ``dims`` (0 where the max is -inf), and the max."""
+    shift = x.amax(dim=dims, keepdim=True)
+    shift = torch.where(torch.isfinite(shift), shift, torch.zeros_like(shift))
+    return torch.exp(x - shift), shift
+
+
+def _prepare(log_init, log_trans, log_obs, lengths) -> _Chain:
+    log_obs = _as_float(log_obs, "log_obs")
+    if log_obs.dim() != 3:
+        raise ModelError(
+            f"log_obs must have shape (B, T, S) = (trajectories, steps, states), got shape "
+            f"{tuple(log_obs.shape)}; add a leading batch axis for a single trajectory"
+        )
+    B, T, S = log_obs.shape
+    if B == 0 or T == 0 or S == 0:
+        raise ModelError(f"log_obs has an empty axis: shape (B, T, S) = {(B, T, S)}")
+    dtype = log_obs.dtype
+    log_init = _as_float(log_init, "log_init").to(dtype)
+    log_trans = _as_float(log_trans, "log_trans").to(dtype)
+    if log_init.shape == (S,):
+        log_init = log_init.expand(B, S)
+    elif log_init.shape != (B, S):
+        raise ModelError(f"log_init must have shape (S,) or (B, S) = ({S},) or ({B}, {S}), "
+                         f"got {tuple(log_init.shape)}")
+    if log_trans.shape not in ((S, S), (B, S, S)):
+        raise ModelError(f"log_trans must have shape (S, S) or (B, S, S) with S = {S}, B = {B}, "
+                         f"got {tuple(log_trans.shape)}")
+    for name, x in (("log_init", log_init), ("log_trans", log_trans), ("log_obs", log_obs)):
+        bad = torch.isnan(x) | (x == float("inf"))
+        if bad.any():
+            where = tuple(int(i) for i in bad.nonzero()[0])
+            raise ModelError(f"{name} contains NaN or +inf at index {where}; log potentials must "
+                             f"be finite or -inf (zero probability)")
+
+    if lengths is None:
+        lengths = torch.full((B,), T, dtype=torch.long, device=log_obs.device)
+    else:
+        lengths = torch.as_tensor(lengths, device=log_obs.device)
+        if lengths.shape != (B,) or lengths.is_floating_point() or lengths.is_complex():
+            raise ModelError(f"lengths must be a ({B},) integer tensor, got shape "
+                             f"{tuple(lengths.shape)} and dtype {lengths.dtype}")
+        lengths = lengths.long()
+        bad = (lengths < 1) | (lengths > T)
+        if bad.any():
+            b = int(bad.nonzero()[0, 0])
+            raise ModelError(f"lengths[{b}] = {int(lengths[b])} is outside 1..T = 1..{T} "
+                             f"(the padded length of log_obs)")
+    mask = torch.arange(T, device=log_obs.device) < lengths[:, None]
+    log_obs = torch.where(mask[..., None], log_obs, torch.zeros((), dtype=dtype))
+
+    init, init_shift = _shifted_exp(log_init, (-1,))
+    trans, trans_shift = _shifted_exp(log_trans, (-2, -1))
+    emis, emis_shift = _shifted_exp(log_obs, (-1,))
+    return _Chain(init=init, init_shift=init_shift[..., 0], trans=trans,
+                  trans_shift=trans_shift[..., 0, 0], emis=emis, emis_shift=emis_shift[..., 0],
+                  mask=mask, lengths=lengths, log_init=log_init, log_trans=log_trans,
+                  log_obs=log_obs)
+
+
+def _propagate(x: Tensor, trans: Tensor) -> Tensor:
+    """(B, S) row vectors times the (S, S) or (B, S, S) transition matrix."""
+    if trans.dim() == 2:
+        return x @ trans
+    return torch.bmm(x.unsqueeze(1), trans).squeeze(1)
+
+
+def _forward(chain: _Chain) -> tuple[Tensor, Tensor]:
+    """Filtered marginals alpha (B, T, S), alpha_t = p(s_t | y_<=t), and scales c (B, T).
+
+    alpha_t ∝ (alpha_{t-1} @ P) * e_t, c_t = its normaliser; c_t = 1 past the length.
+    Raises ModelError at the first step where c_t = 0.
+    """
+    B, T, S = chain.shape
+    emis, mask = chain.emis, chain.mask
+    all_valid = mask.all(0).tolist()
+    alpha = torch.empty_like(emis)
+    scale = torch.ones(B, T, dtype=emis.dtype, device=emis.device)
+    a = chain.init * emis[:, 0]
+    c = a.sum(-1)
+    a = a / c[:, None]
+    alpha[:, 0], scale[:, 0] = a, c
+    for t in range(1, T):
+        new = _propagate(a, chain.trans) * emis[:, t]
+        c = new.sum(-1)
+        new = new / c[:, None]
+        if not all_valid[t]:
+            valid = mask[:, t]
+            new = torch.where(valid[:, None], new, a)
+            c = torch.where(valid, c, torch.ones_like(c))
+        alpha[:, t], scale[:, t] = new, c
+        a = new
+    _check_possible(scale)
+    return alpha, scale
+
+
+def _check_possible(scale: Tensor) -> None:
+    bad = ~(scale > 0) | ~torch.isfinite(scale)
+    if bad.any():
+        b, t = (int(i) for i in bad.nonzero()[0])
+        raise ModelError(
+            f"impossible observation sequence: trajectory {b} has zero probability at time step "
+            f"{t} (0-based): no state that the initial distribution and transitions allow is "
+            f"compatible with the observations up to that step; check the observation model, "
+            f"the transitions (or policy) and the initial distribution"
+        )
+
+
+def _log_likelihood(chain: _Chain, scale: Tensor) -> Tensor:
+    logs = torch.where(chain.mask, scale.double().log() + chain.emis_shift.double(), 0.0)
+    return (logs.sum(-1) + chain.init_shift.double()
+            + chain.trans_shift.double() * (chain.lengths - 1).double())
+
+
+def _backward(chain: _Chain, scale: Tensor) -> Tensor:
+    """Scaled backward messages beta (B, T, S): beta_t = p(y_>t | s_t) / prod_{u>t} c_u.
+
+    beta_t = P @ (e_{t+1} * beta_{t+1}) / c_{t+1}; beta_t = 1 for t >= length - 1.
+    """
+    B, T, S = chain.shape
+    emis, mask = chain.emis, chain.mask
+    all_valid = mask.all(0).tolist()
+    trans_t = chain.trans.transpose(-1, -2)
+    beta = torch.empty_like(emis)
+    b = torch.ones(B, S, dtype=emis.dtype, device=emis.device)
+    beta[:, T - 1] = b
+    for t in range(T - 2, -1, -1):
+        new = _propagate(emis[:, t + 1] * b / scale[:, t + 1, None], trans_t)
+        if not all_valid[t + 1]:
+            new = torch.where(mask[:, t + 1, None], new, torch.ones_like(new))
+        beta[:, t] = new
+        b = new
+    return beta
+
+
+def forward_backward(log_init, log_trans, log_obs, lengths=None) -> Posterior:
+    """Exact smoothing on a batch of chains.
+
+    Args:
+        log_init: (S,) or (B, S) log initial potentials.
+        log_trans: (S, S) or (B, S, S) log transition potentials, ``[i, j]`` for ``i -> j``.
+        log_obs: (B, T, S) log evidence per step and state.
+        lengths: (B,) valid lengths, default all ``T``.
+
+    Returns:
+        :class:`Posterior` with ``log_likelihood`` (B,), ``state_marginals`` (B, T, S),
+        ``transition_counts`` (S, S) = ``P * sum_{b,t} alpha_t^T (e_{t+1} beta_{t+1} / c_{t+1})``
+        and ``initial_counts`` (S,).
+    """
+    chain = _prepare(log_init, log_trans, log_obs, lengths)
+    alpha, scale = _forward(chain)
+    beta = _backward(chain, scale)
+    gamma = alpha * beta * chain.mask[..., None]
+    # weights of step t+1 in the pairwise marginals, zero where t+1 is padding
+    w = (chain.emis * beta / scale[..., None] * chain.mask[..., None])[:, 1:]
+    a = alpha[:, :-1]
+    S = chain.shape[2]
+    if chain.batched_trans:
+        pair = torch.einsum("bts,btr->bsr", a, w)
+        counts = (pair * chain.trans).sum(0)
+    else:
+        counts = (a.reshape(-1, S).T @ w.reshape(-1, S)) * chain.trans
+    return Posterior(log_likelihood=_log_likelihood(chain, scale), state_marginals=gamma,
+                     transition_counts=counts, initial_counts=gamma[:, 0].sum(0))
+
+
+def log_likelihood(log_init, log_trans, log_obs, lengths=None) -> Tensor:
+    """log p(y_b) (B,) by the scaled forward pass alone (arguments as in forward_backward)."""
+    chain = _prepare(log_init, log_trans, log_obs, lengths)
+    _, scale = _forward(chain)
+    return _log_likelihood(chain, scale)
+
+
+def viterbi(log_init, log_trans, log_obs, lengths=None) -> tuple[Tensor, Tensor]:
+    """Most probable state paths by max-product in log space.
+
+    Returns:
+        paths: (B, T) int64 argmax_s p(s, y), -1 past each trajectory's length (ties go to the
+            lowest state index);
+        log_joint: (B,) float64 max_s log p(s, y).
+    """
+    chain = _prepare(log_init, log_trans, log_obs, lengths)
+    B, T, S = chain.shape
+    mask = chain.mask
+    all_valid = mask.all(0).tolist()
+    log_trans = chain.log_trans if chain.batched_trans else chain.log_trans.unsqueeze(0)
+    identity = torch.arange(S, device=mask.device).expand(B, S)
+    back = torch.empty(B, T, S, dtype=torch.long, device=mask.device)
+    delta = chain.log_init + chain.log_obs[:, 0]
+    for t in range(1, T):
+        best, arg = (delta.unsqueeze(-1) + log_trans).max(dim=1)
+        new = best + chain.log_obs[:, t]
+        if not all_valid[t]:
+            valid = mask[:, t, None]
+            new = torch.where(valid, new, delta)
+            arg = torch.where(valid, arg, identity)
+        back[:, t] = arg
+        delta = new
+    log_joint, state = delta.max(-1)
+    if torch.isneginf(log_joint).any():
+        _forward(chain)  # raises with the first impossible step
+    paths = torch.empty(B, T, dtype=torch.long, device=mask.device)
+    for t in range(T - 1, -1, -1):
+        paths[:, t] = state
+        if t > 0:
+            state = back[:, t].gather(1, state[:, None]).squeeze(1)
+    paths = torch.where(mask, paths, torch.full_like(paths, -1))
+    return paths, log_joint.double()
+
+
+def sample_paths(log_init, log_trans, log_obs, lengths=None, *, num_samples: int = 1,
+                 generator: torch.Generator | None = None) -> Tensor:
+    """Exact posterior samples of the state paths by forward filtering, backward sampling.
+
+    s_L ~ alpha_L, then s_t ~ alpha_t(i) P[i, s_{t+1}] for t = L-1, ..., 1.
+
+    Returns:
+        (num_samples, B, T) int64 paths, -1 past each trajectory's length.
+    """
+    if not isinstance(num_samples, int) or num_samples < 1:
+        raise ModelError(f"num_samples must be a positive integer, got {num_samples!r}")
+    chain = _prepare(log_init, log_trans, log_obs, lengths)
+    alpha, _ = _forward(chain)
+    B, T, S = chain.shape
+    trans_t = chain.trans.transpose(-1, -2)
+    batch = torch.arange(B, device=alpha.device).expand(num_samples, B)
+    paths = torch.full((num_samples, B, T), -1, dtype=torch.long, device=alpha.device)
+    state = paths[:, :, 0]
+    for t in range(T - 1, -1, -1):
+        weights = alpha[:, t].expand(num_samples, B, S)
+        is_last = (chain.lengths - 1 == t).expand(num_samples, B)
+        inside = (t < chain.lengths - 1).expand(num_samples, B)
+        if inside.any():
+            nxt = state.clamp(min=0)
+            back = trans_t[nxt] if trans_t.dim() == 2 else trans_t[batch, nxt]
+            weights = torch.where(inside[..., None], weights * back, weights)
+        draw = categorical(weights, generator)
+        state = torch.where(is_last | inside, draw, state)
+        paths[:, :, t] = torch.where(is_last | inside, state, -1)
+    return paths

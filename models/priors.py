@@ -24,15 +24,20 @@ from pgm.errors import ModelError
 __all__ = ["Prior", "Factorised", "Uniform", "Categorical", "argmax_keep"]
 
 
-def argmax_keep(scores: Tensor, current: Tensor | None) -> Tensor:
-    """Per-row argmax of (S, A) ``scores`` that keeps ``current[s]`` wherever it ties the max.
+def argmax_keep(scores: Tensor, current: Tensor | None, rtol: float = 1e-9) -> Tensor:
+    """Per-row argmax of (S, A) ``scores`` with deterministic tie-breaking.
 
-    Keeping the incumbent on ties makes EM stop instead of cycling between equal policies.
+    Scores within ``rtol * (1 + |max|)`` of a row's maximum count as ties (so round-off cannot
+    pick the winner); among ties ``current[s]`` is kept, else the lowest action wins. Keeping
+    the incumbent makes EM stop instead of cycling between equal policies.
     """
-    best = scores.argmax(-1)
+    top = scores.max(-1, keepdim=True).values
+    slack = rtol * (1 + top.abs())
+    tied = (scores >= top - torch.where(torch.isfinite(slack), slack, 0.0)) | (scores == top)
+    best = tied.double().argmax(-1)  # first tied action
     if current is None:
         return best
-    keep = scores.gather(-1, current[:, None]).squeeze(-1) >= scores.max(-1).values
+    keep = tied.gather(-1, current[:, None]).squeeze(-1)
     return torch.where(keep, current, best)
 
 

@@ -5,9 +5,9 @@ The functional chain engine (:func:`forward_backward`, :func:`log_likelihood`, :
 networks (:mod:`pgm.render`). ``pgm`` knows nothing about policies.
 """
 
-from . import enum
+from . import enum, render
 from .chain import Posterior, forward_backward, log_likelihood, sample_paths, viterbi
 from .errors import ModelError
 
-__all__ = ["ModelError", "Posterior", "enum", "forward_backward", "log_likelihood",
+__all__ = ["ModelError", "Posterior", "enum", "forward_backward", "log_likelihood", "render",
            "sample_paths", "viterbi"]

@@ -1,0 +1,272 @@
+"""Expectation-maximisation for deterministic policies (Baum-Welch with a policy M-step).
+
+E-step: expected transition counts ``N[i, j] = sum_t p(s_t = i, s_{t+1} = j | y, pi_old)``
+from an exact engine. M-step: ``pi[i] = argmax_a Q[i, a] (+ log prior)`` with
+``Q[i, a] = sum_j N[i, j] log T[a, i, j]``.
+
+Hard EM on a deterministic table tends to stay where it starts (the E-step's pairwise
+posteriors contain the current ``T_pi``), so each restart begins soft: EM on the relaxed
+stochastic table ``w[s, a]`` (actions enumerated; expected state-action counts
+``C[s, a] = w[s, a] sum_j T[a, s, j] N[s, j] / T_w[s, j]``) from the uniform table (restart 0)
+or a random one, then the argmax (through the prior's M-step), then hard EM to polish. Each
+hard iteration cannot lower ``log p(y | pi) + log p(pi)``.
+
+Two E-step engines give the same counts: ``"chain"`` (:func:`pgm.forward_backward`, fast) and
+``"enum"`` (gradients of the TraceEnum log-likelihood of ``model.pyro_model`` with respect to
+zero tilts on the initial state and on each transition: the expected counts).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+from tqdm.auto import tqdm
+
+import pgm
+from models.demonstrations import Demonstrations
+from models.priors import Prior, Uniform
+from models.recognition import PolicyRecognition
+from pgm.errors import ModelError
+
+__all__ = ["EMResult", "em", "expected_counts"]
+
+ENGINES = ("chain", "enum")
+
+
+@dataclass
+class EMResult:
+    """The outcome of :func:`em`.
+
+    Attributes:
+        policy: (S,) int64 fitted action per state.
+        log_likelihood: log p(y | policy), summed over trajectories.
+        log_posterior: log_likelihood + log p(policy) (equal up to a constant under Uniform).
+        history: the objective (log posterior) after each hard-EM iteration of the best restart.
+        converged: whether the best restart stopped by tolerance before ``max_iter``.
+        n_iter: hard-EM iterations of the best restart.
+        initial: (S,) the initial distribution used (learned if ``learn_initial``).
+        soft_history: the stochastic-policy log-likelihood during the soft start.
+        restarts: final log posterior of every restart.
+        seed: the seed the restarts were drawn with.
+        seconds: wall time of the whole fit.
+    """
+
+    policy: Tensor
+    log_likelihood: float
+    log_posterior: float
+    history: list[float]
+    converged: bool
+    n_iter: int
+    initial: Tensor
+    soft_history: list[float] = field(default_factory=list)
+    restarts: list[float] = field(default_factory=list)
+    seed: int | None = None
+    seconds: float = 0.0
+
+
+@dataclass(frozen=True)
+class _Statistics:
+    log_likelihood: float
+    transition_counts: Tensor  # (S, S)
+    initial_counts: Tensor  # (S,)
+
+
+def expected_counts(model: PolicyRecognition, demos: Demonstrations, policy,
+                    engine: str = "chain", log_obs: Tensor | None = None) -> _Statistics:
+    """E-step statistics under ``policy`` (deterministic or stochastic) from either engine.
+
+    Returns the total log-likelihood, transition counts (S, S) and initial counts (S,).
+    ``log_obs`` (B, T, S) may be passed to skip recomputing the observation likelihoods.
+    """
+    if engine == "chain":
+        if log_obs is None:
+            log_obs = model.observation_log_likelihood(demos)
+        post = pgm.forward_backward(model.initial.log(), model.transition_matrix(policy).log(),
+                                    log_obs, demos.lengths)
+        return _Statistics(float(post.log_likelihood.sum()), post.transition_counts,
+                           post.initial_counts)
+    if engine == "enum":
+        S = model.n_states
+        init_tilt = torch.zeros(S, dtype=torch.float64, requires_grad=True)
+        trans_tilt = torch.zeros(S, S, dtype=torch.float64, requires_grad=True)
+        ll = pgm.enum.log_likelihood(model.pyro_model, demos, policy, initial_tilt=init_tilt,
+                                     transition_tilt=trans_tilt, max_plate_nesting=1)
+        n0, n = torch.autograd.grad(ll, (init_tilt, trans_tilt))
+        # the gradients carry round-off (~1e-17) where the count is exactly zero: impossible
+        # transitions must stay at zero, or log T = -inf would poison the M-step
+        n = n.clamp(min=0) * (model.transition_matrix(policy) > 0)
+        n0 = n0.clamp(min=0) * (model.initial > 0)
+        return _Statistics(float(ll.detach()), n, n0)
+    raise ModelError(f"unknown engine {engine!r}; choose one of {ENGINES}")
+
+
+def _q_table(transitions: Tensor, counts: Tensor) -> Tensor:
+    """Q[s, a] = sum_j N[s, j] log T[a, s, j] (S, A), with 0 log 0 = 0."""
+    return torch.xlogy(counts.unsqueeze(0), transitions).sum(-1).T
+
+
+def _soft_update(transitions: Tensor, w: Tensor, counts: Tensor) -> Tensor:
+    """M-step of the relaxed policy: w[s] ∝ C[s] with the expected state-action counts
+    C[s, a] = w[s, a] sum_j T[a, s, j] N[s, j] / T_w[s, j]. Unvisited states keep their row.
+    """
+    t_w = torch.einsum("sa,asj->sj", w, transitions)
+    ratio = torch.where(t_w > 0, counts / t_w.clamp(min=1e-300), torch.zeros_like(counts))
+    c = w * torch.einsum("asj,sj->sa", transitions, ratio)
+    total = c.sum(-1, keepdim=True)
+    return torch.where(total > 0, c / total.clamp(min=1e-300), w)
+
+
+def _soft_scores(w: Tensor, visits: Tensor) -> Tensor:
+    """Scores (S, A) for the first hard M-step: ``visits[s] * log w[s, a]``.
+
+    The log-likelihood of the soft table's action choices weighted by how often each state was
+    left; 0 at unvisited states, where the prior alone decides.
+    """
+    return visits[:, None] * torch.log(w.clamp(min=1e-300))
+
+
+def _check_args(model, demos, prior, init, max_iter, tol, n_restarts, engine):
+    if not isinstance(model, PolicyRecognition):
+        raise ModelError(f"model must be a PolicyRecognition, got {type(model).__name__}")
+    model.check(demos)
+    if prior is not None and not isinstance(prior, Prior):
+        raise ModelError(f"prior must be a models.priors.Prior, got {type(prior).__name__}")
+    for name, value, low in (("max_iter", max_iter, 1), ("n_restarts", n_restarts, 1)):
+        if not isinstance(value, int) or value < low:
+            raise ModelError(f"{name} must be an integer >= {low}, got {value!r}")
+    if not (isinstance(tol, (int, float)) and tol >= 0):
+        raise ModelError(f"tol must be a non-negative number, got {tol!r}")
+    if engine not in ENGINES:
+        raise ModelError(f"unknown engine {engine!r}; choose one of {ENGINES}")
+    if init is not None:
+        model.action_probabilities(init)  # validates shape and values
+
+
+def _normalise(counts: Tensor) -> Tensor:
+    return counts / counts.sum()
+
+
+def _random_table(S: int, A: int, generator: torch.Generator) -> Tensor:
+    """A uniformly random (S, A) stochastic table (rows ~ Dirichlet(1))."""
+    e = -torch.log(torch.rand(S, A, dtype=torch.float64, generator=generator).clamp(min=1e-300))
+    return e / e.sum(-1, keepdim=True)
+
+
+class _Fit:
+    """One EM run's shared state: the data, the E-step engine and the progress bar."""
+
+    def __init__(self, model, demos, prior, engine, learn_initial, tol, bar):
+        self.demos, self.prior, self.engine = demos, prior, engine
+        self.learn_initial, self.tol, self.bar = learn_initial, tol, bar
+        self.trans = model.env.transitions
+        self.log_obs = model.observation_log_likelihood(demos) if engine == "chain" else None
+
+    def e_step(self, model, policy) -> tuple[_Statistics, PolicyRecognition]:
+        """Statistics under ``policy``, and the model with its initial re-estimated if asked."""
+        stats = expected_counts(model, self.demos, policy, self.engine, self.log_obs)
+        self.bar.update()
+        if self.learn_initial:
+            model = model.with_initial(_normalise(stats.initial_counts))
+        return stats, model
+
+    def soft(self, model, w: Tensor, n_iter: int):
+        """EM on the relaxed table ``w``.
+
+        Returns the model (initial re-estimated if asked), the final table, the expected visits
+        (S,) of each state with an outgoing transition, and the log-likelihood history.
+        """
+        history = []
+        for _ in range(n_iter):
+            stats, model = self.e_step(model, w)
+            history.append(stats.log_likelihood)
+            w = _soft_update(self.trans, w, stats.transition_counts)
+            if len(history) > 1 and history[-1] - history[-2] < self.tol:
+                break
+        return model, w, stats.transition_counts.sum(-1), history
+
+    def hard(self, model, policy: Tensor, max_iter: int) -> EMResult:
+        """Hard (MAP-)EM from ``policy`` until the objective gains less than ``tol``."""
+        history: list[float] = []
+        best = None
+        converged = False
+        for _ in range(max_iter):
+            stats, next_model = self.e_step(model, policy)
+            objective = stats.log_likelihood + self.prior.log_prob(policy, self.trans.shape[0])
+            history.append(objective)
+            if best is None or objective > best[2]:
+                best = (policy, stats.log_likelihood, objective, model)
+            if len(history) > 1 and objective - history[-2] < self.tol:
+                converged = True
+                break
+            new = self.prior.m_step(_q_table(self.trans, stats.transition_counts), policy)
+            if torch.equal(new, policy) and next_model is model:
+                converged = True
+                break
+            policy, model = new, next_model
+        policy, log_lik, objective, model = best
+        return EMResult(policy=policy, log_likelihood=log_lik, log_posterior=objective,
+                        history=history, converged=converged, n_iter=len(history),
+                        initial=model.initial)
+
+
+def em(model: PolicyRecognition, demos: Demonstrations, prior: Prior | None = None, init=None,
+       max_iter: int = 100, tol: float = 1e-8, seed: int | None = None, progress: bool = False,
+       *, n_restarts: int = 1, soft_iter: int = 50, learn_initial: bool = False,
+       engine: str = "chain") -> EMResult:
+    """Fit a deterministic policy by (MAP-)EM.
+
+    Args:
+        model: the policy-recognition model (environment, observation model, initial).
+        demos: the observed trajectories.
+        prior: a :class:`models.priors.Prior`; default :class:`~models.priors.Uniform` (ML).
+        init: None (soft start from the uniform stochastic policy), an (S, A) stochastic
+            table (soft start from it) or an (S,) policy (hard EM from it, no soft phase).
+        max_iter: hard-EM iterations per restart.
+        tol: stop when the objective improves by less than ``tol`` (or the policy is unchanged).
+        seed: seeds the random soft starts of restarts 1..n_restarts-1.
+        progress: show a progress bar over E-steps.
+        n_restarts: restart 0 starts from ``init``/uniform, the others from random tables.
+        soft_iter: EM iterations on the relaxed stochastic policy before the first hard M-step
+            (which applies the prior to the soft E-step's counts).
+        learn_initial: also re-estimate the initial distribution from the initial counts.
+        engine: ``"chain"`` (fast engine) or ``"enum"`` (TraceEnum on ``model.pyro_model``).
+
+    Returns:
+        :class:`EMResult` of the restart with the highest log posterior.
+    """
+    _check_args(model, demos, prior, init, max_iter, tol, n_restarts, engine)
+    start_time = time.perf_counter()
+    prior = prior or Uniform()
+    S, A = model.n_states, model.n_actions
+    generator = torch.Generator().manual_seed(seed if seed is not None else 0)
+    hard_start = init is not None and torch.as_tensor(init).dim() == 1
+    per_restart = max_iter + (0 if hard_start else soft_iter)
+    best: EMResult | None = None
+    finals = []
+    with tqdm(total=n_restarts * per_restart, disable=not progress, desc="EM", unit="E-step",
+              leave=False) as bar:
+        fit = _Fit(model, demos, prior, engine, learn_initial, tol, bar)
+        for restart in range(n_restarts):
+            start_model, soft_history = model, []
+            if hard_start and restart == 0:
+                policy = torch.as_tensor(init).long()
+            else:
+                if restart > 0:
+                    w = _random_table(S, A, generator)
+                elif init is None:
+                    w = torch.full((S, A), 1.0 / A, dtype=torch.float64)
+                else:
+                    w = model.action_probabilities(init)
+                start_model, w, visits, soft_history = fit.soft(model, w, soft_iter)
+                policy = prior.m_step(_soft_scores(w, visits), None)
+            result = fit.hard(start_model, policy, max_iter)
+            result.soft_history = soft_history
+            finals.append(result.log_posterior)
+            if best is None or result.log_posterior > best.log_posterior:
+                best = result
+    best.restarts, best.seed = finals, seed
+    best.seconds = time.perf_counter() - start_time
+    return best

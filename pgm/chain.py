@@ -21,7 +21,7 @@ and the first time step at which no state is possible.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import Tensor
@@ -64,6 +64,7 @@ class _Chain:
     log_init: Tensor  # (B, S) as given (for Viterbi)
     log_trans: Tensor  # (S, S) or (B, S, S) as given (for Viterbi)
     log_obs: Tensor  # (B, T, S) as given, zeros past the length
+    ids: Tensor  # (B,) trajectory numbers as the caller knows them (for error messages)
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -144,7 +145,19 @@ def _prepare(log_init, log_trans, log_obs, lengths) -> _Chain:
     return _Chain(init=init, init_shift=init_shift[..., 0], trans=trans,
                   trans_shift=trans_shift[..., 0, 0], emis=emis, emis_shift=emis_shift[..., 0],
                   mask=mask, lengths=lengths, log_init=log_init, log_trans=log_trans,
-                  log_obs=log_obs)
+                  log_obs=log_obs, ids=torch.arange(B, device=log_obs.device))
+
+
+_BATCH_FIELDS = ("init", "init_shift", "emis", "emis_shift", "mask", "lengths", "log_init",
+                 "log_obs", "ids")
+
+
+def _rows(chain: _Chain, rows: Tensor) -> _Chain:
+    """The sub-batch of trajectories selected by the (B,) bool mask ``rows``."""
+    fields = list(_BATCH_FIELDS)
+    if chain.batched_trans:
+        fields += ["trans", "log_trans", "trans_shift"]
+    return replace(chain, **{name: getattr(chain, name)[rows] for name in fields})
 
 
 def _propagate(x: Tensor, trans: Tensor) -> Tensor:
@@ -158,7 +171,6 @@ def _forward(chain: _Chain) -> tuple[Tensor, Tensor]:
     """Filtered marginals alpha (B, T, S), alpha_t = p(s_t | y_<=t), and scales c (B, T).
 
     alpha_t ∝ (alpha_{t-1} @ P) * e_t, c_t = its normaliser; c_t = 1 past the length.
-    Raises ModelError at the first step where c_t = 0.
     """
     B, T, S = chain.shape
     emis, mask = chain.emis, chain.mask
@@ -179,20 +191,18 @@ def _forward(chain: _Chain) -> tuple[Tensor, Tensor]:
             c = torch.where(valid, c, torch.ones_like(c))
         alpha[:, t], scale[:, t] = new, c
         a = new
-    _check_possible(scale)
     return alpha, scale
 
 
-def _check_possible(scale: Tensor) -> None:
-    bad = ~(scale > 0) | ~torch.isfinite(scale)
-    if bad.any():
-        b, t = (int(i) for i in bad.nonzero()[0])
-        raise ModelError(
-            f"impossible observation sequence: trajectory {b} has zero probability at time step "
-            f"{t} (0-based): no state that the initial distribution and transitions allow is "
-            f"compatible with the observations up to that step; check the observation model, "
-            f"the transitions (or policy) and the initial distribution"
-        )
+def _unsafe(chain: _Chain, scale: Tensor) -> Tensor:
+    """(B,) bool: trajectories whose scaled recursion may have lost states to underflow.
+
+    A step normaliser c_t below tiny^0.9 (~1e-277) means the mass now sits on states whose filtered
+    probability was once near float underflow, so their rounding may matter; c_t = 0 may be an
+    impossible sequence or total underflow. Such trajectories are redone in log space.
+    """
+    tiny = torch.finfo(scale.dtype).tiny ** 0.9
+    return (~(scale >= tiny) | ~torch.isfinite(scale)).any(-1)
 
 
 def _log_likelihood(chain: _Chain, scale: Tensor) -> Tensor:
@@ -222,6 +232,81 @@ def _backward(chain: _Chain, scale: Tensor) -> Tensor:
     return beta
 
 
+def _scaled_posterior(chain: _Chain, alpha: Tensor, scale: Tensor) -> Posterior:
+    beta = _backward(chain, scale)
+    gamma = alpha * beta * chain.mask[..., None]
+    # weights of step t+1 in the pairwise marginals, zero where t+1 is padding
+    w = (chain.emis * beta / scale[..., None] * chain.mask[..., None])[:, 1:]
+    a = alpha[:, :-1]
+    S = chain.shape[2]
+    if chain.batched_trans:
+        counts = (torch.einsum("bts,btr->bsr", a, w) * chain.trans).sum(0)
+    else:
+        counts = (a.reshape(-1, S).T @ w.reshape(-1, S)) * chain.trans
+    return Posterior(log_likelihood=_log_likelihood(chain, scale), state_marginals=gamma,
+                     transition_counts=counts, initial_counts=gamma[:, 0].sum(0))
+
+
+# ---------------------------------------------------------------- log-space fallback
+def _log_matvec(x: Tensor, log_trans: Tensor) -> Tensor:
+    """log(exp(x) @ exp(log_trans)) for (B, S) rows and (S, S) or (B, S, S) matrices."""
+    return torch.logsumexp(x.unsqueeze(-1) + log_trans, dim=-2)
+
+
+def _log_forward(chain: _Chain) -> Tensor:
+    """log p(s_t, y_<=t) (B, T, S), frozen past the length, by log-sum-exp recursions.
+
+    Exact for any dynamic range (O(B T S^2) work). Raises ModelError naming the trajectory and
+    the first step with zero probability.
+    """
+    B, T, S = chain.shape
+    log_alpha = torch.empty_like(chain.log_obs)
+    la = chain.log_init + chain.log_obs[:, 0]
+    log_alpha[:, 0] = la
+    for t in range(1, T):
+        new = _log_matvec(la, chain.log_trans) + chain.log_obs[:, t]
+        la = torch.where(chain.mask[:, t, None], new, la)
+        log_alpha[:, t] = la
+    dead = torch.isneginf(torch.logsumexp(log_alpha, -1)) & chain.mask
+    if dead.any():
+        b, t = (int(i) for i in dead.nonzero()[0])
+        raise ModelError(
+            f"impossible observation sequence: trajectory {int(chain.ids[b])} has zero "
+            f"probability at time step {t} (0-based): no state that the initial distribution "
+            f"and transitions allow is compatible with the observations up to that step; check "
+            f"the observation model, the transitions (or policy) and the initial distribution"
+        )
+    return log_alpha
+
+
+def _last(x: Tensor, lengths: Tensor) -> Tensor:
+    """x[b, lengths[b] - 1] for (B, T, ...) x."""
+    return x[torch.arange(len(lengths), device=x.device), lengths - 1]
+
+
+def _log_posterior(chain: _Chain) -> Posterior:
+    """The same posterior summaries as the scaled engine, computed in log space."""
+    B, T, S = chain.shape
+    log_alpha = _log_forward(chain)
+    ll = torch.logsumexp(_last(log_alpha, chain.lengths), -1)
+    log_trans_t = chain.log_trans.transpose(-1, -2)
+    log_beta = torch.zeros_like(log_alpha)
+    counts = torch.zeros(S, S, dtype=log_alpha.dtype, device=log_alpha.device)
+    lb = log_beta[:, T - 1]
+    for t in range(T - 2, -1, -1):
+        valid = chain.mask[:, t + 1]
+        ahead = chain.log_obs[:, t + 1] + lb  # log p(y_{t+1}, y_>t+1 | s_{t+1})
+        pair = (log_alpha[:, t, :, None] + chain.log_trans + ahead[:, None, :]
+                - ll[:, None, None])
+        counts += (pair.exp() * valid[:, None, None]).sum(0)
+        lb = torch.where(valid[:, None], _log_matvec(ahead, log_trans_t), lb)
+        log_beta[:, t] = lb
+    gamma = (log_alpha + log_beta - ll[:, None, None]).exp() * chain.mask[..., None]
+    return Posterior(log_likelihood=ll.double(), state_marginals=gamma,
+                     transition_counts=counts, initial_counts=gamma[:, 0].sum(0))
+
+
+# ---------------------------------------------------------------- public functions
 def forward_backward(log_init, log_trans, log_obs, lengths=None) -> Posterior:
     """Exact smoothing on a batch of chains.
 
@@ -234,30 +319,48 @@ def forward_backward(log_init, log_trans, log_obs, lengths=None) -> Posterior:
     Returns:
         :class:`Posterior` with ``log_likelihood`` (B,), ``state_marginals`` (B, T, S),
         ``transition_counts`` (S, S) = ``P * sum_{b,t} alpha_t^T (e_{t+1} beta_{t+1} / c_{t+1})``
-        and ``initial_counts`` (S,).
+        and ``initial_counts`` (S,). Trajectories whose dynamic range within one step exceeds
+        float range (potentials more than ~650 nats apart) are redone in log space.
     """
     chain = _prepare(log_init, log_trans, log_obs, lengths)
     alpha, scale = _forward(chain)
-    beta = _backward(chain, scale)
-    gamma = alpha * beta * chain.mask[..., None]
-    # weights of step t+1 in the pairwise marginals, zero where t+1 is padding
-    w = (chain.emis * beta / scale[..., None] * chain.mask[..., None])[:, 1:]
-    a = alpha[:, :-1]
-    S = chain.shape[2]
-    if chain.batched_trans:
-        pair = torch.einsum("bts,btr->bsr", a, w)
-        counts = (pair * chain.trans).sum(0)
-    else:
-        counts = (a.reshape(-1, S).T @ w.reshape(-1, S)) * chain.trans
-    return Posterior(log_likelihood=_log_likelihood(chain, scale), state_marginals=gamma,
-                     transition_counts=counts, initial_counts=gamma[:, 0].sum(0))
+    unsafe = _unsafe(chain, scale)
+    if not unsafe.any():
+        return _scaled_posterior(chain, alpha, scale)
+    slow = _log_posterior(_rows(chain, unsafe))
+    safe = ~unsafe
+    ll = torch.empty(len(unsafe), dtype=torch.float64, device=alpha.device)
+    gamma = torch.empty_like(alpha)
+    ll[unsafe], gamma[unsafe] = slow.log_likelihood, slow.state_marginals
+    counts, initial = slow.transition_counts, slow.initial_counts
+    if safe.any():
+        fast = _scaled_posterior(_rows(chain, safe), alpha[safe], scale[safe])
+        ll[safe], gamma[safe] = fast.log_likelihood, fast.state_marginals
+        counts, initial = counts + fast.transition_counts, initial + fast.initial_counts
+    return Posterior(log_likelihood=ll, state_marginals=gamma, transition_counts=counts,
+                     initial_counts=initial)
 
 
 def log_likelihood(log_init, log_trans, log_obs, lengths=None) -> Tensor:
     """log p(y_b) (B,) by the scaled forward pass alone (arguments as in forward_backward)."""
     chain = _prepare(log_init, log_trans, log_obs, lengths)
     _, scale = _forward(chain)
-    return _log_likelihood(chain, scale)
+    ll = _log_likelihood(chain, scale)
+    unsafe = _unsafe(chain, scale)
+    if unsafe.any():
+        sub = _rows(chain, unsafe)
+        ll[unsafe] = torch.logsumexp(_last(_log_forward(sub), sub.lengths), -1).double()
+    return ll
+
+
+def _filtered_log(chain: _Chain) -> Tensor:
+    """log alpha (B, T, S) up to a per-step constant: scaled where safe, log space elsewhere."""
+    alpha, scale = _forward(chain)
+    log_alpha = alpha.log()
+    unsafe = _unsafe(chain, scale)
+    if unsafe.any():
+        log_alpha[unsafe] = _log_forward(_rows(chain, unsafe))
+    return log_alpha
 
 
 def viterbi(log_init, log_trans, log_obs, lengths=None) -> tuple[Tensor, Tensor]:
@@ -272,12 +375,11 @@ def viterbi(log_init, log_trans, log_obs, lengths=None) -> tuple[Tensor, Tensor]
     B, T, S = chain.shape
     mask = chain.mask
     all_valid = mask.all(0).tolist()
-    log_trans = chain.log_trans if chain.batched_trans else chain.log_trans.unsqueeze(0)
     identity = torch.arange(S, device=mask.device).expand(B, S)
     back = torch.empty(B, T, S, dtype=torch.long, device=mask.device)
     delta = chain.log_init + chain.log_obs[:, 0]
     for t in range(1, T):
-        best, arg = (delta.unsqueeze(-1) + log_trans).max(dim=1)
+        best, arg = (delta.unsqueeze(-1) + chain.log_trans).max(dim=-2)
         new = best + chain.log_obs[:, t]
         if not all_valid[t]:
             valid = mask[:, t, None]
@@ -286,8 +388,9 @@ def viterbi(log_init, log_trans, log_obs, lengths=None) -> tuple[Tensor, Tensor]
         back[:, t] = arg
         delta = new
     log_joint, state = delta.max(-1)
-    if torch.isneginf(log_joint).any():
-        _forward(chain)  # raises with the first impossible step
+    impossible = torch.isneginf(log_joint)
+    if impossible.any():
+        _log_forward(_rows(chain, impossible))  # raises with the first impossible step
     paths = torch.empty(B, T, dtype=torch.long, device=mask.device)
     for t in range(T - 1, -1, -1):
         paths[:, t] = state
@@ -301,7 +404,7 @@ def sample_paths(log_init, log_trans, log_obs, lengths=None, *, num_samples: int
                  generator: torch.Generator | None = None) -> Tensor:
     """Exact posterior samples of the state paths by forward filtering, backward sampling.
 
-    s_L ~ alpha_L, then s_t ~ alpha_t(i) P[i, s_{t+1}] for t = L-1, ..., 1.
+    s_L ~ alpha_L, then s_t ~ alpha_t(i) P[i, s_{t+1}] for t = L-1, ..., 1 (in log space).
 
     Returns:
         (num_samples, B, T) int64 paths, -1 past each trajectory's length.
@@ -309,20 +412,21 @@ def sample_paths(log_init, log_trans, log_obs, lengths=None, *, num_samples: int
     if not isinstance(num_samples, int) or num_samples < 1:
         raise ModelError(f"num_samples must be a positive integer, got {num_samples!r}")
     chain = _prepare(log_init, log_trans, log_obs, lengths)
-    alpha, _ = _forward(chain)
+    log_alpha = _filtered_log(chain)
     B, T, S = chain.shape
-    trans_t = chain.trans.transpose(-1, -2)
-    batch = torch.arange(B, device=alpha.device).expand(num_samples, B)
-    paths = torch.full((num_samples, B, T), -1, dtype=torch.long, device=alpha.device)
+    log_trans_t = chain.log_trans.transpose(-1, -2)
+    batch = torch.arange(B, device=log_alpha.device).expand(num_samples, B)
+    paths = torch.full((num_samples, B, T), -1, dtype=torch.long, device=log_alpha.device)
     state = paths[:, :, 0]
     for t in range(T - 1, -1, -1):
-        weights = alpha[:, t].expand(num_samples, B, S)
+        weights = log_alpha[:, t].expand(num_samples, B, S)
         is_last = (chain.lengths - 1 == t).expand(num_samples, B)
         inside = (t < chain.lengths - 1).expand(num_samples, B)
         if inside.any():
             nxt = state.clamp(min=0)
-            back = trans_t[nxt] if trans_t.dim() == 2 else trans_t[batch, nxt]
-            weights = torch.where(inside[..., None], weights * back, weights)
+            back = log_trans_t[nxt] if log_trans_t.dim() == 2 else log_trans_t[batch, nxt]
+            weights = torch.where(inside[..., None], weights + back, weights)
+        weights = (weights - weights.amax(-1, keepdim=True)).exp()
         draw = categorical(weights, generator)
         state = torch.where(is_last | inside, draw, state)
         paths[:, :, t] = torch.where(is_last | inside, state, -1)

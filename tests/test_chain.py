@@ -596,23 +596,30 @@ def test_rare_forced_state_moderate_gap():
     close(post.state_marginals, [[[0.0, 1.0], [0.0, 1.0]]])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "pgm.chain bug: filtered probabilities below float64's range (gap > ~709 nats between the "
-    "states of one step) make the backward pass divide by a (sub)normal-underflowed scale "
-    "c_t: forward_backward returns NaN/inf marginals and counts without raising"))
 def test_rare_forced_state_gap_720_marginals():
     post = pgm.forward_backward(*_rare_forced_state(720.0))
     close(post.log_likelihood, [-720.0])
     close(post.state_marginals, [[[0.0, 1.0], [0.0, 1.0]]])
     close(post.transition_counts, [[0.0, 0.0], [0.0, 1.0]])
+    close(pgm.log_likelihood(*_rare_forced_state(720.0)), [-720.0])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "pgm.chain bug: a possible sequence whose potentials within one step differ by > ~745 nats "
-    "is reported impossible (ModelError) because exp(-gap) underflows to 0 in the scaled "
-    "forward pass; viterbi gives the finite log joint -800"))
 def test_rare_forced_state_gap_800_is_possible():
     args = _rare_forced_state(800.0)
     _, log_joint = pgm.viterbi(*args)
     close(log_joint, [-800.0])  # passes: the sequence is possible
-    close(pgm.log_likelihood(*args), [-800.0])  # raises ModelError
+    close(pgm.log_likelihood(*args), [-800.0])
+    post = pgm.forward_backward(*args)
+    close(post.state_marginals, [[[0.0, 1.0], [0.0, 1.0]]])
+    samples = pgm.sample_paths(*args, num_samples=5, generator=torch.Generator().manual_seed(0))
+    assert (samples == 1).all()
+
+
+def test_log_space_fallback_mixes_with_fast_rows():
+    """One trajectory needs the log-space fallback, the other does not: both stay exact."""
+    log_init, log_trans, log_obs = _rare_forced_state(800.0)
+    easy = t64([[[0.0, -1.0], [-2.0, 0.0]]])
+    post = pgm.forward_backward(log_init, log_trans, torch.cat([easy, log_obs]))
+    alone = pgm.forward_backward(log_init, log_trans, easy)
+    close(post.log_likelihood, [float(alone.log_likelihood[0]), -800.0])
+    close(post.transition_counts, alone.transition_counts + t64([[0.0, 0.0], [0.0, 1.0]]))

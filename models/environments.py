@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from pgm.checks import ROW_SUM_TOL, as_float64, probability_table
 from pgm.errors import ModelError
 
 __all__ = [
@@ -41,32 +42,11 @@ __all__ = [
     "environment_from_description",
 ]
 
-#: Rows of ``transitions`` must sum to one within this absolute tolerance.
-ROW_SUM_TOL = 1e-8
 
 
 # --------------------------------------------------------------------------------------------
 # helpers
 # --------------------------------------------------------------------------------------------
-
-
-def _as_float64_tensor(x: Any, what: str) -> torch.Tensor:
-    """Convert a list / numpy array / tensor to a float64 CPU tensor (ModelError on failure)."""
-    try:
-        if isinstance(x, torch.Tensor):
-            t = x.detach()
-            if t.is_complex():
-                raise TypeError("complex values")
-            return t.to(device="cpu", dtype=torch.float64).clone()
-        arr = np.asarray(x)
-        if arr.dtype == object or np.iscomplexobj(arr):
-            raise TypeError(f"dtype {arr.dtype}")
-        return torch.as_tensor(arr.astype(np.float64)).clone()
-    except (TypeError, ValueError) as exc:
-        raise ModelError(
-            f"{what} could not be converted to a float64 array ({exc}); pass a rectangular "
-            "nested list, numpy array or torch tensor of real numbers."
-        ) from exc
 
 
 def _norm_edges(neighbors: Any, n_states: int) -> torch.Tensor:
@@ -161,7 +141,7 @@ class Environment:
         action_names: Sequence[str] | None = None,
         name: str | None = None,
     ) -> None:
-        T = _as_float64_tensor(transitions, "transitions")
+        T = as_float64(transitions, "transitions")
         if T.dim() != 3:
             raise ModelError(
                 f"transitions must be 3-D with shape (A, S, S) = (actions, states, next states), "
@@ -177,36 +157,16 @@ class Environment:
             raise ModelError(
                 f"transitions has shape {tuple(T.shape)}: need at least 1 action and 1 state."
             )
-        finite = torch.isfinite(T)
-        if not bool(finite.all()):
-            a, s, s2 = (int(v) for v in (~finite).nonzero()[0])
-            raise ModelError(
-                f"transitions[{a}, {s}, {s2}] (action {a}, state {s}, next state {s2}) is "
-                f"{T[a, s, s2].item()}; all probabilities must be finite numbers."
-            )
-        if bool((T < 0).any()):
-            a, s, s2 = (int(v) for v in (T < 0).nonzero()[0])
-            raise ModelError(
-                f"transitions[{a}, {s}, {s2}] (action {a}, state {s}, next state {s2}) is "
-                f"{T[a, s, s2].item()} < 0; probabilities must be non-negative."
-            )
-        sums = T.sum(-1)
-        bad = (sums - 1.0).abs() > ROW_SUM_TOL
-        if bool(bad.any()):
-            a, s = (int(v) for v in bad.nonzero()[0])
-            n_bad = int(bad.sum())
-            raise ModelError(
-                f"row transitions[{a}, {s}, :] (action {a}, state {s}) sums to "
-                f"{sums[a, s].item():.12g}, not 1 (tolerance {ROW_SUM_TOL:g}); {n_bad} of "
-                f"{A * S} rows are off. Each row is p(. | s, a): normalise with "
-                "T / T.sum(-1, keepdim=True), and check the axis order is T[a, s, s']."
-            )
+        T = probability_table(
+            T, "transitions", ("action", "state", "next state"),
+            hint="Each row is p(. | s, a): normalise with T / T.sum(-1, keepdim=True), and check "
+                 "the axis order is T[a, s, s'].")
         self._transitions = T
 
         if coords is None:
             self._coords = None
         else:
-            C = _as_float64_tensor(coords, "coords")
+            C = as_float64(coords, "coords")
             if C.shape != (S, 2):
                 raise ModelError(
                     f"coords must have shape (S, 2) = ({S}, 2), got {tuple(C.shape)}; give one "

@@ -24,6 +24,7 @@ from pyro.distributions import Categorical, Independent, Normal
 from pyro.distributions import TorchDistribution as Distribution
 from torch import Tensor
 
+from pgm.checks import probability_table
 from pgm.draws import categorical
 from pgm.errors import ModelError
 
@@ -79,20 +80,8 @@ class TabularObservation(ObservationModel):
     discrete = True
 
     def __init__(self, probs):
-        probs = torch.as_tensor(probs, dtype=torch.float64)
-        if probs.dim() != 2 or probs.shape[0] == 0 or probs.shape[1] == 0:
-            raise ModelError(f"observation probs must be a non-empty (S, Y) table, got shape "
-                             f"{tuple(probs.shape)}")
-        if not torch.isfinite(probs).all() or (probs < 0).any():
-            s = int((~torch.isfinite(probs) | (probs < 0)).nonzero()[0, 0])
-            raise ModelError(f"observation probs row {s} has a negative or non-finite entry: "
-                             f"{probs[s].tolist()}")
-        sums = probs.sum(-1)
-        bad = (sums - 1).abs() > 1e-8
-        if bad.any():
-            s = int(bad.nonzero()[0, 0])
-            raise ModelError(f"observation probs row {s} (state {s}) sums to {float(sums[s])!r},"
-                             f" not 1; normalise each row p(y | s)")
+        probs = probability_table(probs, "observation probs", ("state", "observation"),
+                                  hint="Each row is p(y | s): normalise it.")
         self.probs = probs
         self.n_states, self.n_symbols = probs.shape
         self._log_probs_t = probs.log().T.contiguous()  # (Y, S)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from pgm.checks import probability_table
 from pgm.errors import ModelError
 
 __all__ = ["action_probabilities", "is_deterministic", "policy_transitions"]
@@ -44,16 +45,11 @@ def action_probabilities(policy, n_states: int, n_actions: int) -> Tensor:
                              f"{n_actions - 1}) at state {s}")
         return torch.nn.functional.one_hot(policy.long(), n_actions).to(torch.float64)
     if policy.dim() == 2:
-        probs = policy.to(torch.float64)
-        if probs.shape != (n_states, n_actions):
+        if policy.shape != (n_states, n_actions):
             raise ModelError(f"a stochastic policy must have shape (S, A) = ({n_states}, "
-                             f"{n_actions}), got {tuple(probs.shape)}")
-        bad = ~torch.isfinite(probs).all(-1) | (probs < 0).any(-1) | \
-            ((probs.sum(-1) - 1).abs() > 1e-8)
-        if bad.any():
-            s = int(bad.nonzero()[0, 0])
-            raise ModelError(f"stochastic policy row {s} (state {s}) is not a distribution: "
-                             f"{probs[s].tolist()} (sum {float(probs[s].sum())!r})")
+                             f"{n_actions}), got {tuple(policy.shape)}")
+        probs = probability_table(policy, "policy", ("state", "action"),
+                                  hint="Each row is p(a | s): normalise it.")
         return probs
     raise ModelError(f"a policy is an (S,) int tensor or an (S, A) table, got shape "
                      f"{tuple(policy.shape)}")

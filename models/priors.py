@@ -19,6 +19,7 @@ from abc import ABC, abstractmethod
 import torch
 from torch import Tensor
 
+from pgm.checks import as_float64, probability_table
 from pgm.errors import ModelError
 
 __all__ = ["Prior", "Factorised", "Uniform", "Categorical", "argmax_keep"]
@@ -83,16 +84,9 @@ class Categorical(Factorised):
     """
 
     def __init__(self, probs):
-        probs = torch.as_tensor(probs, dtype=torch.float64)
-        if probs.dim() not in (1, 2) or probs.shape[-1] == 0:
-            raise ModelError(f"Categorical prior probs must be (A,) or (S, A), got shape "
-                             f"{tuple(probs.shape)}")
-        rows = probs.reshape(-1, probs.shape[-1])
-        bad = ~torch.isfinite(rows).all(-1) | (rows < 0).any(-1) | ((rows.sum(-1) - 1).abs() > 1e-8)
-        if bad.any():
-            r = int(bad.nonzero()[0, 0])
-            raise ModelError(f"Categorical prior row {r} is not a distribution: "
-                             f"{rows[r].tolist()}")
+        probs = as_float64(probs, "Categorical prior probs")
+        axes = ("action",) if probs.dim() == 1 else ("state", "action")
+        probs = probability_table(probs, "Categorical prior probs", axes)
         self.probs = probs
 
     def log_table(self, n_states: int, n_actions: int) -> Tensor:

@@ -24,6 +24,7 @@ import torch
 from torch import Tensor
 
 import pgm
+from pgm.checks import probability_table
 from pgm.draws import categorical
 from pgm.errors import ModelError
 
@@ -62,14 +63,10 @@ class PolicyRecognition:
         S = env.n_states
         if initial is None:
             initial = torch.full((S,), 1.0 / S, dtype=torch.float64)
-        initial = torch.as_tensor(initial, dtype=torch.float64)
+        initial = probability_table(initial, "initial", ("state",))
         if initial.shape != (S,):
             raise ModelError(f"initial must be an ({S},) probability vector, got shape "
                              f"{tuple(initial.shape)}")
-        if not torch.isfinite(initial).all() or (initial < 0).any() or \
-                abs(float(initial.sum()) - 1) > 1e-8:
-            raise ModelError(f"initial must be non-negative and sum to 1, got sum "
-                             f"{float(initial.sum())!r} (entries {initial.tolist()[:8]}...)")
         self.env = env
         self.observation = observation
         self.initial = initial

@@ -15,7 +15,6 @@ from torch import Tensor
 
 import pgm
 from models.demonstrations import Demonstrations
-from models.policies import policy_transitions
 from models.priors import Prior, Uniform
 from models.recognition import PolicyRecognition
 from pgm.errors import ModelError
@@ -53,7 +52,7 @@ def _batch_log_likelihood(model: PolicyRecognition, demos: Demonstrations,
     B, T, S = log_obs.shape
     P = policies.shape[0]
     onehot = torch.nn.functional.one_hot(policies, model.n_actions).double()  # (P, S, A)
-    trans = torch.stack([policy_transitions(model.env.transitions, w) for w in onehot])
+    trans = torch.einsum("psa,asj->psj", onehot, model.env.transitions)
     log_trans = trans.log().repeat_interleave(B, dim=0)  # (P * B, S, S)
     chain_obs = log_obs.repeat(P, 1, 1)
     lengths = demos.lengths.repeat(P)
@@ -89,7 +88,7 @@ def brute_force(model: PolicyRecognition, demos: Demonstrations, prior: Prior | 
     policies = torch.tensor(list(itertools.product(range(A), repeat=S)), dtype=torch.long)
     log_lik = torch.cat([_batch_log_likelihood(model, demos, policies[i:i + batch])
                          for i in range(0, len(policies), batch)])
-    log_prior = torch.tensor([prior.log_prob(p, A) for p in policies], dtype=torch.float64)
+    log_prior = prior.log_prob_many(policies, A)
     joint = log_lik + log_prior
     log_evidence = torch.logsumexp(joint, 0)
     if not torch.isfinite(log_evidence):

@@ -53,6 +53,10 @@ class Prior(ABC):
     def m_step(self, Q: Tensor, current: Tensor | None = None) -> Tensor:
         """argmax_pi sum_s Q[s, pi[s]] + log p(pi) (S,), not worse than ``current``."""
 
+    def log_prob_many(self, policies: Tensor, n_actions: int) -> Tensor:
+        """(N,) log p(pi) of (N, S) policies (override for speed)."""
+        return torch.tensor([self.log_prob(p, n_actions) for p in policies], dtype=torch.float64)
+
 
 class Factorised(Prior):
     """``p(pi) = prod_s p_s(pi[s])``: the M-step is a per-state argmax of ``Q + log p_s``."""
@@ -62,8 +66,11 @@ class Factorised(Prior):
         """(S, A) table of ``log p_s(a)``."""
 
     def log_prob(self, policy: Tensor, n_actions: int) -> float:
-        table = self.log_table(len(policy), n_actions)
-        return float(table.gather(-1, torch.as_tensor(policy)[:, None]).sum())
+        return float(self.log_prob_many(torch.as_tensor(policy)[None], n_actions)[0])
+
+    def log_prob_many(self, policies: Tensor, n_actions: int) -> Tensor:
+        table = self.log_table(policies.shape[-1], n_actions)  # (S, A)
+        return table.gather(-1, policies.T).sum(0)
 
     def m_step(self, Q: Tensor, current: Tensor | None = None) -> Tensor:
         return argmax_keep(Q + self.log_table(*Q.shape), current)

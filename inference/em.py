@@ -113,10 +113,12 @@ def _soft_update(transitions: Tensor, w: Tensor, counts: Tensor) -> Tensor:
     C[s, a] = w[s, a] sum_j T[a, s, j] N[s, j] / T_w[s, j]. Unvisited states keep their row.
     """
     t_w = torch.einsum("sa,asj->sj", w, transitions)
-    ratio = torch.where(t_w > 0, counts / t_w.clamp(min=1e-300), torch.zeros_like(counts))
+    ratio = torch.where(t_w > 0, counts / t_w, torch.zeros_like(counts))
     c = w * torch.einsum("asj,sj->sa", transitions, ratio)
     total = c.sum(-1, keepdim=True)
-    return torch.where(total > 0, c / total.clamp(min=1e-300), w)
+    # a state left fewer than ~1e-200 times in expectation is unvisited: its row keeps its value
+    # (dividing subnormal counts would not give a distribution)
+    return torch.where(total > 1e-200, c / total, w)
 
 
 def _soft_scores(w: Tensor, visits: Tensor) -> Tensor:

@@ -37,6 +37,9 @@ def atomic_write(path: str | os.PathLike, write) -> None:
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -205,7 +208,9 @@ class Demonstrations:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
         except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-            raise ModelError(f"{path} is not a readable demonstrations .npz file ({exc})") from exc
+            reason = "not a zip archive of arrays" if "pickle" in str(exc) else str(exc)
+            raise ModelError(f"{path} is not a readable demonstrations .npz file ({reason})") \
+                from exc
         for key in ("observations", "lengths"):
             if key not in arrays:
                 raise ModelError(f"{path} has no {key!r} array; it was not written by "
@@ -227,7 +232,10 @@ class Demonstrations:
 
     @classmethod
     def _load_csv(cls, path: Path) -> Demonstrations:
-        text = path.read_text()
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ModelError(f"{path} is not a readable UTF-8 CSV file ({exc})") from exc
         meta = {}
         if text.startswith(_CSV_MAGIC):
             header, _, text = text.partition("\n")
@@ -235,7 +243,10 @@ class Demonstrations:
                 meta = json.loads(header[len(_CSV_MAGIC):])
             except json.JSONDecodeError as exc:
                 raise ModelError(f"{path}, line 1: corrupt metadata ({exc})") from exc
-        rows = list(csv.reader(io.StringIO(text)))
+        try:
+            rows = list(csv.reader(io.StringIO(text)))
+        except csv.Error as exc:
+            raise ModelError(f"{path}: malformed CSV ({exc})") from exc
         if not rows or rows[0][:2] != ["trajectory", "time"]:
             raise ModelError(f"{path}: expected a header 'trajectory,time,observation' "
                              f"(or y0,y1,...; optional state,action)")

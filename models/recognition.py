@@ -16,6 +16,7 @@ One declaration yields two exact engines that agree to float64 precision:
 
 from __future__ import annotations
 
+import contextlib
 from typing import NamedTuple
 
 import pyro
@@ -137,6 +138,9 @@ class PolicyRecognition:
         leave the model unchanged, and the gradient of :func:`pgm.enum.log_likelihood` with
         respect to them is the expected initial, transition and state-action counts (the
         E-step of EM on this path).
+
+        A single trajectory is declared without the plate (Pyro cannot contract marginals over a
+        plate of size one, pyro-ppl/pyro#3102), so its sites are unbatched scalars.
         """
         self.check(demos)
         probs = self.action_probabilities(policy)
@@ -146,25 +150,31 @@ class PolicyRecognition:
         y = self.observation.fill_missing(y)
         B, T = y.shape[:2]
         valid = torch.arange(T) < demos.lengths[:, None]  # (B, T): s_t exists
+        if B == 1:
+            y, observed, valid = y[0], observed[0], valid[0]
+            plate = contextlib.nullcontext()
+        else:
+            y, observed, valid = y.transpose(0, 1), observed.T, valid.T  # time first
+            plate = pyro.plate("trajectories", B, dim=-1)
         stay = torch.eye(self.n_states, dtype=torch.float64)
         fixed_action = torch.nn.functional.one_hot(torch.tensor(0), self.n_actions).double()
-        with pyro.plate("trajectories", B, dim=-1):
+        with plate:
             s = pyro.sample("s_0", dist.Categorical(self.initial), infer=_ENUM)
             if initial_tilt is not None:
                 pyro.factor("tilt_s_0", initial_tilt[s])
             self._observe(0, s, y, observed)
             for t in pyro.markov(range(1, T)):
-                step = valid[:, t, None]  # a_{t-1} and s_t exist
+                step = valid[t, ..., None]  # a_{t-1} and s_t exist
                 a = pyro.sample(f"a_{t - 1}",
                                 dist.Categorical(torch.where(step, probs[s], fixed_action)),
                                 infer=_ENUM)
                 if action_tilt is not None:
-                    pyro.factor(f"tilt_a_{t - 1}", action_tilt[s, a] * valid[:, t])
+                    pyro.factor(f"tilt_a_{t - 1}", action_tilt[s, a] * valid[t])
                 s_next = pyro.sample(f"s_{t}",
                                      dist.Categorical(torch.where(step, trans[a, s], stay[s])),
                                      infer=_ENUM)
                 if transition_tilt is not None:
-                    pyro.factor(f"tilt_s_{t}", transition_tilt[s, s_next] * valid[:, t])
+                    pyro.factor(f"tilt_s_{t}", transition_tilt[s, s_next] * valid[t])
                 self._observe(t, s_next, y, observed)
                 s = s_next
 
@@ -174,15 +184,14 @@ class PolicyRecognition:
 
         Marginals (B, T, S) get zeros past each length; state values (B, T) get -1.
         """
-        states = pgm.enum.stack_sites(sites, "s")
+        states = pgm.enum.stack_sites(sites, "s", batched=len(demos) > 1)
         valid = torch.arange(states.shape[1]) < demos.lengths[:, None]
         if states.is_floating_point():
             return states * valid[..., None]
         return torch.where(valid, states, torch.full_like(states, -1))
 
     def _observe(self, t: int, s: Tensor, y: Tensor, observed: Tensor) -> None:
-        pyro.sample(f"y_{t}", self.observation.distribution(s).mask(observed[:, t]),
-                    obs=y[:, t])
+        pyro.sample(f"y_{t}", self.observation.distribution(s).mask(observed[t]), obs=y[t])
 
     # ------------------------------------------------------------------ simulation
     def simulate(self, policy, n_trajectories: int, length: int,

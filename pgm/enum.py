@@ -51,7 +51,7 @@ def _run(fn: Callable, *args, **kwargs):
             return fn(*args, **kwargs)
         except ModelError:
             raise
-        except (ValueError, RuntimeError, NotImplementedError) as exc:
+        except (ValueError, RuntimeError, NotImplementedError, KeyError, IndexError) as exc:
             raise ModelError(f"TraceEnum inference failed: {exc}") from exc
 
 
@@ -131,14 +131,15 @@ def sample_states(model_fn: Callable, *args, seed: int | None = None,
         return _discrete(model_fn, 1, args, kwargs, max_plate_nesting)
 
 
-def stack_sites(sites: dict[str, Tensor], prefix: str) -> Tensor:
-    """Stack sites named ``{prefix}_0, {prefix}_1, ...`` along a new axis 1 (time).
+def stack_sites(sites: dict[str, Tensor], prefix: str, batched: bool = True) -> Tensor:
+    """Stack sites named ``{prefix}_0, {prefix}_1, ...`` along a time axis.
 
-    For a plate over trajectories this turns per-step (B, ...) values into (B, T, ...).
+    ``batched``: per-step values are (B, ...) (a plate over trajectories) and the result is
+    (B, T, ...); otherwise they are unbatched (...) and the result is (1, T, ...).
     """
     steps = []
     while f"{prefix}_{len(steps)}" in sites:
         steps.append(sites[f"{prefix}_{len(steps)}"])
     if not steps:
         raise ModelError(f"no sites named {prefix}_0, {prefix}_1, ... among {list(sites)[:5]}")
-    return torch.stack(steps, dim=1)
+    return torch.stack(steps, dim=1) if batched else torch.stack(steps)[None]

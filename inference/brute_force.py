@@ -29,7 +29,7 @@ class BruteForceResult:
     Attributes:
         policies: (N, S) int64, all ``N = A^S`` policies in lexicographic order.
         log_likelihood: (N,) log p(y | pi), summed over trajectories (-inf if impossible).
-        log_prior: (N,) log p(pi).
+        log_prior: (N,) log p(pi), normalised over all N policies by enumeration.
         log_posterior: (N,) log p(pi | y), normalised.
         log_evidence: log sum_pi p(pi) p(y | pi).
         map_policy: (S,) the policy of highest posterior (first in order on ties).
@@ -89,6 +89,7 @@ def brute_force(model: PolicyRecognition, demos: Demonstrations, prior: Prior | 
     log_lik = torch.cat([_batch_log_likelihood(model, demos, policies[i:i + batch])
                          for i in range(0, len(policies), batch)])
     log_prior = prior.log_prob_many(policies, A)
+    log_prior = log_prior - torch.logsumexp(log_prior, 0)  # exact normaliser (e.g. Potts' log Z)
     joint = log_lik + log_prior
     log_evidence = torch.logsumexp(joint, 0)
     if not torch.isfinite(log_evidence):

@@ -18,6 +18,7 @@ zero tilts on the initial state and on each transition: the expected counts).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -29,7 +30,7 @@ import pgm
 from models.demonstrations import Demonstrations
 from models.priors import Prior, Uniform
 from models.recognition import PolicyRecognition
-from pgm.errors import ModelError
+from pgm.errors import ImpossibleData, ModelError
 
 __all__ = ["EMResult", "em", "expected_counts"]
 
@@ -43,7 +44,8 @@ class EMResult:
     Attributes:
         policy: (S,) int64 fitted action per state.
         log_likelihood: log p(y | policy), summed over trajectories.
-        log_posterior: log_likelihood + log p(policy) (equal up to a constant under Uniform).
+        log_posterior: log_likelihood + log p(policy) (for priors with latent variables z,
+            + log p(policy, z) at the fitted z; up to the prior's normaliser where it has one).
         history: the objective (log posterior) after each hard-EM iteration of the best restart.
         converged: whether the best restart stopped by tolerance before ``max_iter``.
         n_iter: hard-EM iterations of the best restart.
@@ -52,6 +54,7 @@ class EMResult:
         restarts: final log posterior of every restart.
         seed: the seed the restarts were drawn with.
         seconds: wall time of the whole fit.
+        prior_state: the prior's latent variables at the optimum (e.g. region labels), or None.
     """
 
     policy: Tensor
@@ -65,6 +68,7 @@ class EMResult:
     restarts: list[float] = field(default_factory=list)
     seed: int | None = None
     seconds: float = 0.0
+    prior_state: object = None
 
 
 @dataclass(frozen=True)
@@ -94,7 +98,8 @@ def expected_counts(model: PolicyRecognition, demos: Demonstrations, policy,
         trans_tilt = torch.zeros(S, S, dtype=torch.float64, requires_grad=True)
         ll = pgm.enum.log_likelihood(model.pyro_model, demos, policy, initial_tilt=init_tilt,
                                      transition_tilt=trans_tilt, max_plate_nesting=1)
-        n0, n = torch.autograd.grad(ll, (init_tilt, trans_tilt))
+        n0, n = torch.autograd.grad(ll, (init_tilt, trans_tilt), allow_unused=True,
+                                    materialize_grads=True)  # no transition when all T_b = 1
         # the gradients carry round-off (~1e-17) where the count is exactly zero: impossible
         # transitions must stay at zero, or log T = -inf would poison the M-step
         n = n.clamp(min=0) * (model.transition_matrix(policy) > 0)
@@ -130,14 +135,15 @@ def _soft_scores(w: Tensor, visits: Tensor) -> Tensor:
     return visits[:, None] * torch.log(w.clamp(min=1e-300))
 
 
-def _check_args(model, demos, prior, init, max_iter, tol, n_restarts, engine):
+def _check_args(model, demos, prior, init, max_iter, tol, n_restarts, soft_iter, engine):
     if not isinstance(model, PolicyRecognition):
         raise ModelError(f"model must be a PolicyRecognition, got {type(model).__name__}")
     model.check(demos)
     if prior is not None and not isinstance(prior, Prior):
         raise ModelError(f"prior must be a models.priors.Prior, got {type(prior).__name__}")
-    for name, value, low in (("max_iter", max_iter, 1), ("n_restarts", n_restarts, 1)):
-        if not isinstance(value, int) or value < low:
+    for name, value, low in (("max_iter", max_iter, 1), ("n_restarts", n_restarts, 1),
+                             ("soft_iter", soft_iter, 1)):
+        if not isinstance(value, int) or isinstance(value, bool) or value < low:
             raise ModelError(f"{name} must be an integer >= {low}, got {value!r}")
     if not (isinstance(tol, (int, float)) and tol >= 0):
         raise ModelError(f"tol must be a non-negative number, got {tol!r}")
@@ -177,8 +183,8 @@ class _Fit:
     def soft(self, model, w: Tensor, n_iter: int):
         """EM on the relaxed table ``w``.
 
-        Returns the model (initial re-estimated if asked), the final table, the expected visits
-        (S,) of each state with an outgoing transition, and the log-likelihood history.
+        Returns the model (initial re-estimated if asked), the final table, the last expected
+        transition counts (S, S), and the log-likelihood history.
         """
         history = []
         for _ in range(n_iter):
@@ -187,31 +193,34 @@ class _Fit:
             w = _soft_update(self.trans, w, stats.transition_counts)
             if len(history) > 1 and history[-1] - history[-2] < self.tol:
                 break
-        return model, w, stats.transition_counts.sum(-1), history
+        return model, w, stats.transition_counts, history
 
-    def hard(self, model, policy: Tensor, max_iter: int) -> EMResult:
-        """Hard (MAP-)EM from ``policy`` until the objective gains less than ``tol``."""
+    def hard(self, model, policy: Tensor, state, max_iter: int) -> EMResult:
+        """Hard (MAP-)EM from ``policy`` (and the prior's latent ``state``) until the objective
+        ``log p(y | pi) + log p(pi, z)`` gains less than ``tol``."""
+        A = self.trans.shape[0]
         history: list[float] = []
         best = None
         converged = False
         for _ in range(max_iter):
             stats, next_model = self.e_step(model, policy)
-            objective = stats.log_likelihood + self.prior.log_prob(policy, self.trans.shape[0])
+            objective = stats.log_likelihood + self.prior.log_joint(policy, state, A)
             history.append(objective)
             if best is None or objective > best[2]:
-                best = (policy, stats.log_likelihood, objective, model)
+                best = (policy, stats.log_likelihood, objective, model, state)
             if len(history) > 1 and objective - history[-2] < self.tol:
                 converged = True
                 break
-            new = self.prior.m_step(_q_table(self.trans, stats.transition_counts), policy)
-            if torch.equal(new, policy) and next_model is model:
+            q = _q_table(self.trans, stats.transition_counts)
+            new, new_state = self.prior.m_step_joint(q, policy, state)
+            if torch.equal(new, policy) and next_model is model and new_state is None:
                 converged = True
                 break
-            policy, model = new, next_model
-        policy, log_lik, objective, model = best
+            policy, model, state = new, next_model, new_state
+        policy, log_lik, objective, model, state = best
         return EMResult(policy=policy, log_likelihood=log_lik, log_posterior=objective,
                         history=history, converged=converged, n_iter=len(history),
-                        initial=model.initial)
+                        initial=model.initial, prior_state=state)
 
 
 def em(model: PolicyRecognition, demos: Demonstrations, prior: Prior | None = None, init=None,
@@ -239,7 +248,7 @@ def em(model: PolicyRecognition, demos: Demonstrations, prior: Prior | None = No
     Returns:
         :class:`EMResult` of the restart with the highest log posterior.
     """
-    _check_args(model, demos, prior, init, max_iter, tol, n_restarts, engine)
+    _check_args(model, demos, prior, init, max_iter, tol, n_restarts, soft_iter, engine)
     start_time = time.perf_counter()
     prior = prior or Uniform()
     S, A = model.n_states, model.n_actions
@@ -255,6 +264,7 @@ def em(model: PolicyRecognition, demos: Demonstrations, prior: Prior | None = No
             start_model, soft_history = model, []
             if hard_start and restart == 0:
                 policy = torch.as_tensor(init).long()
+                starts = [(policy, prior.start(policy, A))]
             else:
                 if restart > 0:
                     w = _random_table(S, A, generator)
@@ -262,13 +272,29 @@ def em(model: PolicyRecognition, demos: Demonstrations, prior: Prior | None = No
                     w = torch.full((S, A), 1.0 / A, dtype=torch.float64)
                 else:
                     w = model.action_probabilities(init)
-                start_model, w, visits, soft_history = fit.soft(model, w, soft_iter)
-                policy = prior.m_step(_soft_scores(w, visits), None)
-            result = fit.hard(start_model, policy, max_iter)
+                start_model, w, counts, soft_history = fit.soft(model, w, soft_iter)
+                # first the soft table's choices; should they make the data impossible, the
+                # hard M-step on the soft posterior's counts (tried lazily)
+                starts = (prior.m_step_joint(scores) for scores in (
+                    _soft_scores(w, counts.sum(-1)), _q_table(fit.trans, counts)))
+            result = None
+            for policy, state in starts:
+                try:
+                    result = fit.hard(start_model, policy, state, max_iter)
+                    break
+                except ImpossibleData:
+                    continue
+            if result is None:
+                finals.append(-math.inf)
+                continue
             result.soft_history = soft_history
             finals.append(result.log_posterior)
             if best is None or result.log_posterior > best.log_posterior:
                 best = result
+    if best is None:
+        raise ImpossibleData(
+            f"every restart ({n_restarts}) began at a policy under which the data are "
+            f"impossible; pass more n_restarts, or an init policy that explains the data")
     best.restarts, best.seed = finals, seed
     best.seconds = time.perf_counter() - start_time
     return best

@@ -12,9 +12,11 @@ from __future__ import annotations
 import csv
 import io
 import json
+import operator
 import os
 import tempfile
 import zipfile
+import zlib
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -116,8 +118,14 @@ class Demonstrations:
 
     def __getitem__(self, index) -> Demonstrations:
         """A subset of trajectories (an int, slice or list of ints)."""
-        idx = [index] if isinstance(index, int) else (
-            range(len(self))[index] if isinstance(index, slice) else list(index))
+        if isinstance(index, slice):
+            idx = list(range(len(self))[index])
+        elif hasattr(index, "__index__") and getattr(index, "ndim", 0) == 0:
+            idx = [operator.index(index)]
+        else:
+            idx = [operator.index(i) for i in index]
+        if any(not -len(self) <= i < len(self) for i in idx):
+            raise ModelError(f"trajectory index out of range for {len(self)} trajectories: {idx}")
         pick = [self.observations[i] for i in idx]
         return Demonstrations(pick,
                               None if self.states is None else [self.states[i] for i in idx],
@@ -207,7 +215,8 @@ class Demonstrations:
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error,
+                NotImplementedError) as exc:
             reason = "not a zip archive of arrays" if "pickle" in str(exc) else str(exc)
             raise ModelError(f"{path} is not a readable demonstrations .npz file ({reason})") \
                 from exc

@@ -92,7 +92,7 @@ class TabularObservation(ObservationModel):
         return torch.where((y < 0)[..., None], torch.zeros((), dtype=table.dtype), table)
 
     def distribution(self, states: Tensor) -> Distribution:
-        return Categorical(probs=self.probs[states])
+        return Categorical(logits=self._log_probs_t.T[states])  # logits keep exact zeros
 
     def sample(self, states: Tensor, generator: torch.Generator | None = None) -> Tensor:
         return categorical(self.probs[states], generator)

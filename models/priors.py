@@ -61,6 +61,22 @@ class Prior(ABC):
         """(N,) log p(pi) of (N, S) policies (override for speed)."""
         return torch.tensor([self.log_prob(p, n_actions) for p in policies], dtype=torch.float64)
 
+    # Priors with latent variables z (regions, shared controllers) override the three methods
+    # below; EM then maximises log p(y | pi) + log p(pi, z) jointly over (pi, z) and carries z
+    # between iterations. Stateless priors keep these defaults (z = None).
+
+    def start(self, policy: Tensor, n_actions: int):
+        """The latent state that best explains ``policy`` (None for stateless priors)."""
+        return None
+
+    def log_joint(self, policy: Tensor, state, n_actions: int) -> float:
+        """log p(pi, z); equals :meth:`log_prob` for stateless priors."""
+        return self.log_prob(policy, n_actions)
+
+    def m_step_joint(self, Q: Tensor, current: Tensor | None = None, state=None):
+        """(pi, z) maximising ``sum_s Q[s, pi_s] + log p(pi, z)``, not worse than the current."""
+        return self.m_step(Q, current), None
+
 
 class Factorised(Prior):
     """``p(pi) = prod_s p_s(pi[s])``: the M-step is a per-state argmax of ``Q + log p_s``."""

@@ -144,7 +144,6 @@ class PolicyRecognition:
         """
         self.check(demos)
         probs = self.action_probabilities(policy)
-        trans = self.env.transitions
         y = demos.padded()
         observed = ~self.observation.missing(y)
         y = self.observation.fill_missing(y)
@@ -156,22 +155,25 @@ class PolicyRecognition:
         else:
             y, observed, valid = y.transpose(0, 1), observed.T, valid.T  # time first
             plate = pyro.plate("trajectories", B, dim=-1)
-        stay = torch.eye(self.n_states, dtype=torch.float64)
-        fixed_action = torch.nn.functional.one_hot(torch.tensor(0), self.n_actions).double()
+        # log-probabilities as logits: Categorical(probs=...) would clamp exact zeros to 1e-16
+        log_probs, log_trans = probs.log(), self.env.transitions.log()
+        log_stay = torch.eye(self.n_states, dtype=torch.float64).log()
+        log_fixed = torch.nn.functional.one_hot(torch.tensor(0), self.n_actions).double().log()
         with plate:
-            s = pyro.sample("s_0", dist.Categorical(self.initial), infer=_ENUM)
+            s = pyro.sample("s_0", dist.Categorical(logits=self.initial.log()), infer=_ENUM)
             if initial_tilt is not None:
                 pyro.factor("tilt_s_0", initial_tilt[s])
             self._observe(0, s, y, observed)
             for t in pyro.markov(range(1, T)):
                 step = valid[t, ..., None]  # a_{t-1} and s_t exist
                 a = pyro.sample(f"a_{t - 1}",
-                                dist.Categorical(torch.where(step, probs[s], fixed_action)),
+                                dist.Categorical(logits=torch.where(step, log_probs[s], log_fixed)),
                                 infer=_ENUM)
                 if action_tilt is not None:
                     pyro.factor(f"tilt_a_{t - 1}", action_tilt[s, a] * valid[t])
                 s_next = pyro.sample(f"s_{t}",
-                                     dist.Categorical(torch.where(step, trans[a, s], stay[s])),
+                                     dist.Categorical(
+                                         logits=torch.where(step, log_trans[a, s], log_stay[s])),
                                      infer=_ENUM)
                 if transition_tilt is not None:
                     pyro.factor(f"tilt_s_{t}", transition_tilt[s, s_next] * valid[t])

@@ -7,7 +7,7 @@ networks (:mod:`pgm.render`). ``pgm`` knows nothing about policies.
 
 from . import enum, render
 from .chain import Posterior, forward_backward, log_likelihood, sample_paths, viterbi
-from .errors import ModelError
+from .errors import ImpossibleData, ModelError
 
-__all__ = ["ModelError", "Posterior", "enum", "forward_backward", "log_likelihood", "render",
-           "sample_paths", "viterbi"]
+__all__ = ["ImpossibleData", "ModelError", "Posterior", "enum", "forward_backward",
+           "log_likelihood", "render", "sample_paths", "viterbi"]

@@ -27,7 +27,7 @@ import torch
 from torch import Tensor
 
 from .draws import categorical
-from .errors import ModelError
+from .errors import ImpossibleData, ModelError
 
 __all__ = ["Posterior", "forward_backward", "log_likelihood", "viterbi", "sample_paths"]
 
@@ -270,7 +270,7 @@ def _log_forward(chain: _Chain) -> Tensor:
     dead = torch.isneginf(torch.logsumexp(log_alpha, -1)) & chain.mask
     if dead.any():
         b, t = (int(i) for i in dead.nonzero()[0])
-        raise ModelError(
+        raise ImpossibleData(
             f"impossible observation sequence: trajectory {int(chain.ids[b])} has zero "
             f"probability at time step {t} (0-based): no state that the initial distribution "
             f"and transitions allow is compatible with the observations up to that step; check "

@@ -1,0 +1,126 @@
+"""Boltzmann-rational and goal-directed priors: the intentional view of the agent."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from pgm.checks import as_float64, probability_table
+from pgm.errors import ModelError
+
+from ..planning import goal_reward, value_iteration
+from .base import Prior, argmax_keep
+
+__all__ = ["Boltzmann", "GoalDirected"]
+
+
+class Boltzmann(Prior):
+    """Boltzmann-rational actions, optionally a mixture over hypotheses ``g`` (e.g. goals):
+
+        p(pi) = sum_g p(g) prod_s softmax_a(beta * q[g, s, :])[pi_s].
+
+    With one hypothesis it is factorised. With several, the M-step is minorise-maximise
+    (Jensen on the log-sum over g: goal responsibilities at the current policy, then a per-state
+    argmax), run from the current policy and from each hypothesis' own best policy; the best
+    result is kept, so the M-step never lowers ``sum_s Q[s, pi_s] + log p(pi)``.
+
+    Args:
+        q_values: (S, A) or (G, S, A) action values.
+        beta: inverse temperature (0 = uniform, large = the greedy policy).
+        weights: (G,) prior probabilities of the hypotheses; default uniform.
+    """
+
+    def __init__(self, q_values, beta: float = 1.0, weights=None):
+        q = as_float64(q_values, "q_values")
+        if q.dim() == 2:
+            q = q[None]
+        if q.dim() != 3 or not torch.isfinite(q).all():
+            raise ModelError(f"q_values must be a finite (S, A) or (G, S, A) table, got shape "
+                             f"{tuple(q.shape)}")
+        if not (math.isfinite(beta) and beta >= 0):
+            raise ModelError(f"beta must be a finite number >= 0, got {beta}")
+        G = q.shape[0]
+        if weights is None:
+            weights = torch.full((G,), 1.0 / G, dtype=torch.float64)
+        weights = probability_table(weights, "weights", ("hypothesis",))
+        if weights.shape != (G,):
+            raise ModelError(f"weights must have shape ({G},), got {tuple(weights.shape)}")
+        self.beta = float(beta)
+        self.q_values = q
+        self.log_weights = weights.log()
+        self.log_tables = torch.log_softmax(self.beta * q, dim=-1)  # (G, S, A)
+
+    def _check(self, n_states: int, n_actions: int) -> None:
+        if self.log_tables.shape[1:] != (n_states, n_actions):
+            raise ModelError(f"the prior's q_values are over (S, A) = "
+                             f"{tuple(self.log_tables.shape[1:])}, the model has "
+                             f"({n_states}, {n_actions})")
+
+    def _joint(self, policies: Tensor) -> Tensor:
+        """(N, G) log p(g) + log p(pi | g)."""
+        S = policies.shape[-1]
+        per_state = self.log_tables[:, torch.arange(S)[None], policies]  # (G, N, S)
+        return (per_state.sum(-1) + self.log_weights[:, None]).T
+
+    def log_prob_many(self, policies: Tensor, n_actions: int) -> Tensor:
+        self._check(policies.shape[-1], n_actions)
+        return torch.logsumexp(self._joint(policies), -1)
+
+    def log_prob(self, policy: Tensor, n_actions: int) -> float:
+        return float(self.log_prob_many(torch.as_tensor(policy)[None], n_actions)[0])
+
+    def hypothesis_posterior(self, policy: Tensor) -> Tensor:
+        """(G,) p(g | pi): which goal (hypothesis) the policy serves."""
+        return torch.softmax(self._joint(torch.as_tensor(policy)[None])[0], -1)
+
+    def _objective(self, Q: Tensor, policy: Tensor) -> float:
+        return float(Q.gather(-1, policy[:, None]).sum()) + self.log_prob(policy, Q.shape[1])
+
+    def _mm(self, Q: Tensor, policy: Tensor, max_iter: int = 100) -> Tensor:
+        for _ in range(max_iter):
+            resp = self.hypothesis_posterior(policy)  # (G,)
+            new = argmax_keep(Q + torch.einsum("g,gsa->sa", resp, self.log_tables), policy)
+            if torch.equal(new, policy):
+                break
+            policy = new
+        return policy
+
+    def m_step(self, Q: Tensor, current: Tensor | None = None) -> Tensor:
+        self._check(*Q.shape)
+        starts = [argmax_keep(Q + table, None) for table in self.log_tables]
+        if len(starts) == 1:
+            return argmax_keep(Q + self.log_tables[0], current)
+        if current is not None:
+            starts.insert(0, current)
+        results = [self._mm(Q, p) for p in starts]
+        scores = [self._objective(Q, p) for p in results]
+        return results[max(range(len(results)), key=scores.__getitem__)]
+
+
+class GoalDirected(Boltzmann):
+    """The agent heads for a goal: ``p(pi_s = a | g) ∝ exp(beta * Q*_g(s, a))``.
+
+    ``Q*_g`` comes from value iteration with cost 1 per step until the goal state is reached
+    (discount ``gamma``). Several candidate goals are marginalised with ``goal_probs``;
+    :meth:`hypothesis_posterior` then says which goal a policy serves.
+
+    Args:
+        env: the environment.
+        goals: a goal state or a sequence of candidate goal states.
+        beta: inverse temperature (how rational the agent is).
+        goal_probs: (G,) prior over the candidate goals; default uniform.
+        gamma: discount of the planning problem.
+    """
+
+    def __init__(self, env, goals, beta: float = 1.0, goal_probs=None, gamma: float = 0.95):
+        goals = [goals] if isinstance(goals, int) else [int(g) for g in goals]
+        if not goals:
+            raise ModelError("GoalDirected needs at least one candidate goal state")
+        q_values = []
+        for goal in goals:
+            reward, terminal = goal_reward(env, goal)
+            q_values.append(value_iteration(env, reward, terminal=terminal, gamma=gamma))
+        super().__init__(torch.stack(q_values), beta, goal_probs)
+        self.goals = goals

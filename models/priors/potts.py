@@ -1,0 +1,81 @@
+"""The Potts (MRF) smoothness prior: neighbouring states tend to share their action."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+import pgm.mrf as mrf
+from pgm.checks import as_float64
+from pgm.errors import ModelError
+
+from .base import Prior
+
+__all__ = ["Potts"]
+
+
+class Potts(Prior):
+    """Smooth policies: ``p(pi) ∝ exp(beta * sum_{(i, j) in E} w_ij [pi_i == pi_j])``.
+
+    Neighbouring states (an edge list, e.g. ``env.neighbors``, or a graph from coordinates via
+    :meth:`from_coords`) tend to share their action. ``log_prob`` omits the normaliser
+    ``log Z(beta)`` (a constant for MAP; :func:`inference.brute_force` normalises by
+    enumeration). The M-step maximises the energy ``sum_s Q[s, pi_s] + log p(pi)`` with
+    :func:`pgm.mrf.solve`: ``"expansion"`` (default: alpha-expansion, started from ICM, so never
+    worse than it), ``"bp"`` (loopy max-product) or ``"icm"``.
+
+    Args:
+        neighbors: (E, 2) int edges between states.
+        beta: coupling strength >= 0 (0 = Uniform).
+        weights: (E,) non-negative edge weights; default 1.
+        solver: "expansion", "bp" or "icm".
+    """
+
+    def __init__(self, neighbors, beta: float, weights=None, solver: str = "expansion"):
+        edges = torch.as_tensor(neighbors)
+        if edges.numel() == 0:
+            edges = torch.zeros((0, 2), dtype=torch.long)
+        if edges.dim() != 2 or edges.shape[1] != 2 or edges.is_floating_point():
+            raise ModelError(f"neighbors must be an (E, 2) integer edge list, got shape "
+                             f"{tuple(edges.shape)} and dtype {edges.dtype}")
+        if weights is None:
+            weights = torch.ones(len(edges), dtype=torch.float64)
+        weights = as_float64(weights, "weights")
+        if weights.shape != (len(edges),) or not torch.isfinite(weights).all() or \
+                (weights < 0).any():
+            raise ModelError(f"weights must be {len(edges)} finite non-negative numbers, one per "
+                             f"edge")
+        if not (math.isfinite(beta) and beta >= 0):
+            raise ModelError(f"beta must be a finite number >= 0, got {beta}")
+        if solver not in mrf.METHODS:
+            raise ModelError(f"unknown Potts solver {solver!r}; choose one of {mrf.METHODS}")
+        self.edges, self.weights, self.beta, self.solver = edges.long(), weights, float(beta), \
+            solver
+
+    @classmethod
+    def from_coords(cls, coords, beta: float, *, length_scale: float = 1.0,
+                    radius: float = 1.5, solver: str = "expansion") -> Potts:
+        """Edges between states closer than ``radius``, weighted ``exp(-d^2 / (2 l^2))``."""
+        coords = as_float64(coords, "coords")
+        dist = torch.cdist(coords, coords)
+        i, j = torch.triu_indices(len(coords), len(coords), offset=1)
+        near = dist[i, j] <= radius
+        edges = torch.stack([i[near], j[near]], -1)
+        weights = torch.exp(-dist[i, j][near] ** 2 / (2 * length_scale**2))
+        return cls(edges, beta, weights, solver)
+
+    def log_prob_many(self, policies: Tensor, n_actions: int) -> Tensor:
+        if len(self.edges) and int(self.edges.max()) >= policies.shape[-1]:
+            raise ModelError(f"the Potts graph refers to state {int(self.edges.max())} but the "
+                             f"model has {policies.shape[-1]} states")
+        same = policies[:, self.edges[:, 0]] == policies[:, self.edges[:, 1]]  # (N, E)
+        return self.beta * (same.double() * self.weights).sum(-1)
+
+    def log_prob(self, policy: Tensor, n_actions: int) -> float:
+        return float(self.log_prob_many(torch.as_tensor(policy)[None], n_actions)[0])
+
+    def m_step(self, Q: Tensor, current: Tensor | None = None) -> Tensor:
+        return mrf.solve(Q, self.edges, self.weights, self.beta, init=current,
+                         method=self.solver)

@@ -3,6 +3,15 @@
 from .brute_force import BruteForceResult, brute_force
 from .em import EMResult, em, expected_counts
 from .metrics import policy_accuracy
+from .selection import (
+    SelectionResult,
+    cross_validate,
+    fit_with_selection,
+    held_out_log_likelihood,
+    score_trajectories,
+    trajectory_folds,
+)
 
-__all__ = ["BruteForceResult", "EMResult", "brute_force", "em", "expected_counts",
-           "policy_accuracy"]
+__all__ = ["BruteForceResult", "EMResult", "SelectionResult", "brute_force", "cross_validate",
+           "em", "expected_counts", "fit_with_selection", "held_out_log_likelihood",
+           "policy_accuracy", "score_trajectories", "trajectory_folds"]

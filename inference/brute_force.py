@@ -7,17 +7,17 @@ engine, evaluated in batches (one engine call scores many policies at once).
 from __future__ import annotations
 
 import itertools
-import math
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
-import pgm
 from models.demonstrations import Demonstrations
 from models.priors import Prior, Uniform
 from models.recognition import PolicyRecognition
 from pgm.errors import ModelError
+
+from .scoring import policy_log_likelihoods
 
 __all__ = ["BruteForceResult", "brute_force"]
 
@@ -45,34 +45,6 @@ class BruteForceResult:
     action_marginals: Tensor
 
 
-def _batch_log_likelihood(model: PolicyRecognition, demos: Demonstrations,
-                          policies: Tensor) -> Tensor:
-    """(P,) total log-likelihood of each of P policies, one engine call per batch."""
-    log_obs = model.observation_log_likelihood(demos)  # (B, T, S)
-    B, T, S = log_obs.shape
-    P = policies.shape[0]
-    onehot = torch.nn.functional.one_hot(policies, model.n_actions).double()  # (P, S, A)
-    trans = torch.einsum("psa,asj->psj", onehot, model.env.transitions)
-    log_trans = trans.log().repeat_interleave(B, dim=0)  # (P * B, S, S)
-    chain_obs = log_obs.repeat(P, 1, 1)
-    lengths = demos.lengths.repeat(P)
-    out = torch.empty(P * B, dtype=torch.float64)
-    ok = torch.ones(P * B, dtype=torch.bool)
-    try:
-        out = pgm.log_likelihood(model.initial.log(), log_trans, chain_obs, lengths)
-    except ModelError:
-        # some policies make the data impossible: score them one trajectory-batch at a time
-        for p in range(P):
-            rows = slice(p * B, (p + 1) * B)
-            try:
-                out[rows] = pgm.log_likelihood(model.initial.log(), log_trans[rows],
-                                               chain_obs[rows], lengths[rows])
-            except ModelError:
-                ok[rows] = False
-        out = torch.where(ok, out, torch.full_like(out, -math.inf))
-    return out.reshape(P, B).sum(-1)
-
-
 def brute_force(model: PolicyRecognition, demos: Demonstrations, prior: Prior | None = None,
                 *, max_policies: int = 200_000, batch: int = 512) -> BruteForceResult:
     """Score all ``A^S`` deterministic policies exactly.
@@ -86,8 +58,7 @@ def brute_force(model: PolicyRecognition, demos: Demonstrations, prior: Prior | 
         raise ModelError(f"brute force needs A^S = {A}^{S} = {A**S} policies, more than "
                          f"max_policies = {max_policies}; use inference.em for this problem")
     policies = torch.tensor(list(itertools.product(range(A), repeat=S)), dtype=torch.long)
-    log_lik = torch.cat([_batch_log_likelihood(model, demos, policies[i:i + batch])
-                         for i in range(0, len(policies), batch)])
+    log_lik = policy_log_likelihoods(model, demos, policies, batch=batch)
     log_prior = prior.log_prob_many(policies, A)
     log_prior = log_prior - torch.logsumexp(log_prior, 0)  # exact normaliser (e.g. Potts' log Z)
     joint = log_lik + log_prior

@@ -32,9 +32,15 @@ from models.priors import Prior, Uniform
 from models.recognition import PolicyRecognition
 from pgm.errors import ImpossibleData, ModelError
 
+from .scoring import policy_log_likelihoods
+
 __all__ = ["EMResult", "em", "expected_counts"]
 
 ENGINES = ("chain", "enum")
+#: Default cost bound (candidates x B x T x S^2) of one round of single-state polishing.
+POLISH_BUDGET = 3e8
+#: Fraction of states whose action a restart redraws from the best policy so far.
+KICK = 0.3
 
 
 @dataclass
@@ -48,7 +54,7 @@ class EMResult:
             + log p(policy, z) at the fitted z; up to the prior's normaliser where it has one).
         history: the objective (log posterior) after each hard-EM iteration of the best restart.
         converged: whether the best restart stopped by tolerance before ``max_iter``.
-        n_iter: hard-EM iterations of the best restart.
+        n_iter: hard-EM iterations of the best restart (``len(history)``, polishing included).
         initial: (S,) the initial distribution used (learned if ``learn_initial``).
         soft_history: the stochastic-policy log-likelihood during the soft start.
         restarts: final log posterior of every restart.
@@ -157,6 +163,13 @@ def _normalise(counts: Tensor) -> Tensor:
     return counts / counts.sum()
 
 
+def _kick(policy: Tensor, n_actions: int, fraction: float, generator: torch.Generator) -> Tensor:
+    """``policy`` with each state's action redrawn uniformly with probability ``fraction``."""
+    redraw = torch.rand(len(policy), generator=generator) < fraction
+    other = torch.randint(0, n_actions, (len(policy),), generator=generator)
+    return torch.where(redraw, other, policy)
+
+
 def _random_table(S: int, A: int, generator: torch.Generator) -> Tensor:
     """A uniformly random (S, A) stochastic table (rows ~ Dirichlet(1))."""
     e = -torch.log(torch.rand(S, A, dtype=torch.float64, generator=generator).clamp(min=1e-300))
@@ -223,10 +236,49 @@ class _Fit:
                         initial=model.initial, prior_state=state)
 
 
+    def polish(self, model, result: EMResult, max_iter: int, budget: float) -> EMResult:
+        """Single-state moves scored by the exact objective, then hard EM again, until none helps.
+
+        Hard EM cannot leave a policy whose own posterior supports it; trying every other action
+        at every state the data leave (one batched engine call) can. Skipped when the estimated
+        cost C * B * T * S^2 of one round exceeds ``budget``.
+        """
+        A = self.trans.shape[0]
+        while True:
+            policy, state = result.policy, result.prior_state
+            model = model.with_initial(result.initial)
+            counts = expected_counts(model, self.demos, policy, self.engine, self.log_obs)
+            left = (counts.transition_counts.sum(-1) > 1e-12).nonzero().squeeze(-1)
+            moves = [(int(s), a) for s in left for a in range(A) if a != int(policy[s])]
+            B, T = len(self.demos), int(self.demos.lengths.max())
+            left_iter = max_iter - len(result.history)
+            if not moves or left_iter < 1 or len(moves) * B * T * len(policy) ** 2 > budget:
+                return result
+            candidates = policy.repeat(len(moves), 1)
+            for i, (s, a) in enumerate(moves):
+                candidates[i, s] = a
+            objective = policy_log_likelihoods(model, self.demos, candidates,
+                                               log_obs=self._log_obs(model))
+            objective += torch.tensor([self.prior.log_joint(c, state, A) for c in candidates])
+            best = int(objective.argmax())
+            if not objective[best] > result.log_posterior + self.tol:
+                return result
+            better = self.hard(model, candidates[best], state, left_iter)
+            better.history = result.history + better.history
+            better.n_iter = len(better.history)
+            if better.log_posterior <= result.log_posterior:
+                return result
+            result = better
+
+    def _log_obs(self, model) -> Tensor:
+        return self.log_obs if self.log_obs is not None else \
+            model.observation_log_likelihood(self.demos)
+
+
 def em(model: PolicyRecognition, demos: Demonstrations, prior: Prior | None = None, init=None,
        max_iter: int = 100, tol: float = 1e-8, seed: int | None = None, progress: bool = False,
        *, n_restarts: int = 1, soft_iter: int = 50, learn_initial: bool = False,
-       engine: str = "chain") -> EMResult:
+       engine: str = "chain", polish: bool | None = None) -> EMResult:
     """Fit a deterministic policy by (MAP-)EM.
 
     Args:
@@ -235,15 +287,22 @@ def em(model: PolicyRecognition, demos: Demonstrations, prior: Prior | None = No
         prior: a :class:`models.priors.Prior`; default :class:`~models.priors.Uniform` (ML).
         init: None (soft start from the uniform stochastic policy), an (S, A) stochastic
             table (soft start from it) or an (S,) policy (hard EM from it, no soft phase).
-        max_iter: hard-EM iterations per restart.
+        max_iter: hard-EM iterations per restart (polishing rounds included).
         tol: stop when the objective improves by less than ``tol`` (or the policy is unchanged).
-        seed: seeds the random soft starts of restarts 1..n_restarts-1.
+        seed: seeds the random kicks of restarts 1..n_restarts-1.
         progress: show a progress bar over E-steps.
-        n_restarts: restart 0 starts from ``init``/uniform, the others from random tables.
+        n_restarts: restart 0 starts from ``init`` (or the uniform soft table); each further
+            restart redraws the actions of a random ``KICK`` fraction of the best policy so far
+            and runs hard EM (and polishing) from there: an iterated local search.
         soft_iter: EM iterations on the relaxed stochastic policy before the first hard M-step
             (which applies the prior to the soft E-step's counts).
         learn_initial: also re-estimate the initial distribution from the initial counts.
         engine: ``"chain"`` (fast engine) or ``"enum"`` (TraceEnum on ``model.pyro_model``).
+        polish: after hard EM, try every single-state action change at the states the data
+            leave, scored by the exact log posterior, and rerun hard EM from the best one while
+            it helps (a coordinate ascent that hard EM alone cannot make). None (default) polishes
+            when one round costs at most ~3e8 chain-step flops (small problems); True always;
+            False never.
 
     Returns:
         :class:`EMResult` of the restart with the highest log posterior.
@@ -264,6 +323,10 @@ def em(model: PolicyRecognition, demos: Demonstrations, prior: Prior | None = No
             start_model, soft_history = model, []
             if hard_start and restart == 0:
                 policy = torch.as_tensor(init).long()
+                starts = [(policy, prior.start(policy, A))]
+            elif restart > 0 and best is not None:
+                # iterated local search: kick the best policy so far, then hard EM and polish
+                policy = _kick(best.policy, A, KICK, generator)
                 starts = [(policy, prior.start(policy, A))]
             else:
                 if restart > 0:
@@ -287,6 +350,9 @@ def em(model: PolicyRecognition, demos: Demonstrations, prior: Prior | None = No
             if result is None:
                 finals.append(-math.inf)
                 continue
+            if polish is not False:
+                result = fit.polish(start_model, result, max_iter,
+                                    math.inf if polish else POLISH_BUDGET)
             result.soft_history = soft_history
             finals.append(result.log_posterior)
             if best is None or result.log_posterior > best.log_posterior:

@@ -253,11 +253,11 @@ def _log_matvec(x: Tensor, log_trans: Tensor) -> Tensor:
     return torch.logsumexp(x.unsqueeze(-1) + log_trans, dim=-2)
 
 
-def _log_forward(chain: _Chain) -> Tensor:
+def _log_forward(chain: _Chain, strict: bool = True) -> Tensor:
     """log p(s_t, y_<=t) (B, T, S), frozen past the length, by log-sum-exp recursions.
 
-    Exact for any dynamic range (O(B T S^2) work). Raises ModelError naming the trajectory and
-    the first step with zero probability.
+    Exact for any dynamic range (O(B T S^2) work). If ``strict``, raises ImpossibleData naming
+    the trajectory and the first step with zero probability.
     """
     B, T, S = chain.shape
     log_alpha = torch.empty_like(chain.log_obs)
@@ -268,7 +268,7 @@ def _log_forward(chain: _Chain) -> Tensor:
         la = torch.where(chain.mask[:, t, None], new, la)
         log_alpha[:, t] = la
     dead = torch.isneginf(torch.logsumexp(log_alpha, -1)) & chain.mask
-    if dead.any():
+    if strict and dead.any():
         b, t = (int(i) for i in dead.nonzero()[0])
         raise ImpossibleData(
             f"impossible observation sequence: trajectory {int(chain.ids[b])} has zero "
@@ -341,15 +341,23 @@ def forward_backward(log_init, log_trans, log_obs, lengths=None) -> Posterior:
                      initial_counts=initial)
 
 
-def log_likelihood(log_init, log_trans, log_obs, lengths=None) -> Tensor:
-    """log p(y_b) (B,) by the scaled forward pass alone (arguments as in forward_backward)."""
+def log_likelihood(log_init, log_trans, log_obs, lengths=None, *,
+                   impossible: str = "raise") -> Tensor:
+    """log p(y_b) (B,) by the scaled forward pass alone (arguments as in forward_backward).
+
+    ``impossible="raise"`` raises ImpossibleData for a zero-probability trajectory;
+    ``impossible="-inf"`` returns -inf for it instead (for scoring many candidate models).
+    """
+    if impossible not in ("raise", "-inf"):
+        raise ModelError(f"impossible must be 'raise' or '-inf', got {impossible!r}")
     chain = _prepare(log_init, log_trans, log_obs, lengths)
     _, scale = _forward(chain)
     ll = _log_likelihood(chain, scale)
     unsafe = _unsafe(chain, scale)
     if unsafe.any():
         sub = _rows(chain, unsafe)
-        ll[unsafe] = torch.logsumexp(_last(_log_forward(sub), sub.lengths), -1).double()
+        log_alpha = _log_forward(sub, strict=impossible == "raise")
+        ll[unsafe] = torch.logsumexp(_last(log_alpha, sub.lengths), -1).double()
     return ll
 
 

@@ -8,6 +8,7 @@ networks (:mod:`pgm.render`). ``pgm`` knows nothing about policies.
 from . import enum, render
 from .chain import Posterior, forward_backward, log_likelihood, sample_paths, viterbi
 from .errors import ImpossibleData, ModelError
+from .sparse import RowSparse
 
 __all__ = ["ImpossibleData", "ModelError", "Posterior", "enum", "forward_backward",
-           "log_likelihood", "render", "sample_paths", "viterbi"]
+           "log_likelihood", "render", "RowSparse", "sample_paths", "viterbi"]

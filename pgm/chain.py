@@ -4,7 +4,8 @@ Everything here is a pure function of potentials, batched over ``B`` trajectorie
 common length ``T``:
 
 * ``log_init``  (S,) or (B, S): log p(s_1 = s), or any log potential on the first state;
-* ``log_trans`` (S, S) or (B, S, S): log p(s_{t+1} = j | s_t = i) at ``[..., i, j]``;
+* ``log_trans`` (S, S) or (B, S, S): log p(s_{t+1} = j | s_t = i) at ``[..., i, j]``, or a
+  :class:`pgm.RowSparse` (S, S) of log potentials (-inf in empty slots) costing O(S K) a step;
 * ``log_obs``   (B, T, S): log p(y_t | s_t = s) (0 for a missing observation);
 * ``lengths``   (B,) int: the number of valid steps of each trajectory (default ``T``).
 
@@ -28,6 +29,7 @@ from torch import Tensor
 
 from .draws import categorical
 from .errors import ImpossibleData, ModelError
+from .sparse import RowSparse
 
 __all__ = ["Posterior", "forward_backward", "log_likelihood", "viterbi", "sample_paths"]
 
@@ -39,13 +41,14 @@ class Posterior:
     Attributes:
         log_likelihood: (B,) log p(y_b), float64.
         state_marginals: (B, T, S) p(s_t = s | y_b); rows past a trajectory's length are zero.
-        transition_counts: (S, S) sum over b and t of p(s_t = i, s_{t+1} = j | y_b).
+        transition_counts: (S, S) sum over b and t of p(s_t = i, s_{t+1} = j | y_b); a
+            :class:`RowSparse` on the pattern of ``log_trans`` when that is sparse.
         initial_counts: (S,) sum over b of p(s_1 = s | y_b).
     """
 
     log_likelihood: Tensor
     state_marginals: Tensor
-    transition_counts: Tensor
+    transition_counts: Tensor | RowSparse
     initial_counts: Tensor
 
 
@@ -55,14 +58,14 @@ class _Chain:
 
     init: Tensor  # (B, S) exp(log_init - init_shift)
     init_shift: Tensor  # (B,)
-    trans: Tensor  # (S, S) or (B, S, S) exp(log_trans - trans_shift)
+    trans: Tensor | RowSparse  # (S, S), (B, S, S) or RowSparse: exp(log_trans - trans_shift)
     trans_shift: Tensor  # () or (B,)
     emis: Tensor  # (B, T, S) exp(log_obs - emis_shift), ones past the length
     emis_shift: Tensor  # (B, T), zeros past the length
     mask: Tensor  # (B, T) bool, t < length
     lengths: Tensor  # (B,) int64
     log_init: Tensor  # (B, S) as given (for Viterbi)
-    log_trans: Tensor  # (S, S) or (B, S, S) as given (for Viterbi)
+    log_trans: Tensor | RowSparse  # as given (for the log-space paths)
     log_obs: Tensor  # (B, T, S) as given, zeros past the length
     ids: Tensor  # (B,) trajectory numbers as the caller knows them (for error messages)
 
@@ -72,7 +75,11 @@ class _Chain:
 
     @property
     def batched_trans(self) -> bool:
-        return self.trans.dim() == 3
+        return isinstance(self.trans, Tensor) and self.trans.dim() == 3
+
+    @property
+    def sparse(self) -> bool:
+        return isinstance(self.trans, RowSparse)
 
 
 def _as_float(x, name: str) -> Tensor:
@@ -107,16 +114,24 @@ def _prepare(log_init, log_trans, log_obs, lengths) -> _Chain:
         raise ModelError(f"log_obs has an empty axis: shape (B, T, S) = {(B, T, S)}")
     dtype = log_obs.dtype
     log_init = _as_float(log_init, "log_init").to(dtype)
-    log_trans = _as_float(log_trans, "log_trans").to(dtype)
+    sparse = isinstance(log_trans, RowSparse)
+    if sparse:
+        if log_trans.n_states != S:
+            raise ModelError(f"the RowSparse log_trans is over {log_trans.n_states} states, "
+                             f"log_obs over S = {S}")
+        log_trans = log_trans.with_values(log_trans.values.to(dtype))
+    else:
+        log_trans = _as_float(log_trans, "log_trans").to(dtype)
     if log_init.shape == (S,):
         log_init = log_init.expand(B, S)
     elif log_init.shape != (B, S):
         raise ModelError(f"log_init must have shape (S,) or (B, S) = ({S},) or ({B}, {S}), "
                          f"got {tuple(log_init.shape)}")
-    if log_trans.shape not in ((S, S), (B, S, S)):
+    if not sparse and log_trans.shape not in ((S, S), (B, S, S)):
         raise ModelError(f"log_trans must have shape (S, S) or (B, S, S) with S = {S}, B = {B}, "
                          f"got {tuple(log_trans.shape)}")
-    for name, x in (("log_init", log_init), ("log_trans", log_trans), ("log_obs", log_obs)):
+    trans_values = log_trans.values if sparse else log_trans
+    for name, x in (("log_init", log_init), ("log_trans", trans_values), ("log_obs", log_obs)):
         bad = torch.isnan(x) | (x == float("inf"))
         if bad.any():
             where = tuple(int(i) for i in bad.nonzero()[0])
@@ -140,7 +155,11 @@ def _prepare(log_init, log_trans, log_obs, lengths) -> _Chain:
     log_obs = torch.where(mask[..., None], log_obs, torch.zeros((), dtype=dtype))
 
     init, init_shift = _shifted_exp(log_init, (-1,))
-    trans, trans_shift = _shifted_exp(log_trans, (-2, -1))
+    if sparse:
+        values, trans_shift = _shifted_exp(log_trans.values.unsqueeze(0), (-2, -1))
+        trans, trans_shift = log_trans.with_values(values[0]), trans_shift[0]
+    else:
+        trans, trans_shift = _shifted_exp(log_trans, (-2, -1))
     emis, emis_shift = _shifted_exp(log_obs, (-1,))
     return _Chain(init=init, init_shift=init_shift[..., 0], trans=trans,
                   trans_shift=trans_shift[..., 0, 0], emis=emis, emis_shift=emis_shift[..., 0],
@@ -160,11 +179,20 @@ def _rows(chain: _Chain, rows: Tensor) -> _Chain:
     return replace(chain, **{name: getattr(chain, name)[rows] for name in fields})
 
 
-def _propagate(x: Tensor, trans: Tensor) -> Tensor:
-    """(B, S) row vectors times the (S, S) or (B, S, S) transition matrix."""
+def _propagate(x: Tensor, trans: Tensor | RowSparse) -> Tensor:
+    """(B, S) row vectors times the transition matrix: ``x @ P``."""
+    if isinstance(trans, RowSparse):
+        return trans.left(x)
     if trans.dim() == 2:
         return x @ trans
     return torch.bmm(x.unsqueeze(1), trans).squeeze(1)
+
+
+def _pull(x: Tensor, trans: Tensor | RowSparse) -> Tensor:
+    """The transition matrix times (B, S) column vectors: ``P @ x`` per trajectory."""
+    if isinstance(trans, RowSparse):
+        return trans.right(x)
+    return _propagate(x, trans.transpose(-1, -2))
 
 
 def _forward(chain: _Chain) -> tuple[Tensor, Tensor]:
@@ -219,12 +247,11 @@ def _backward(chain: _Chain, scale: Tensor) -> Tensor:
     B, T, S = chain.shape
     emis, mask = chain.emis, chain.mask
     all_valid = mask.all(0).tolist()
-    trans_t = chain.trans.transpose(-1, -2)
     beta = torch.empty_like(emis)
     b = torch.ones(B, S, dtype=emis.dtype, device=emis.device)
     beta[:, T - 1] = b
     for t in range(T - 2, -1, -1):
-        new = _propagate(emis[:, t + 1] * b / scale[:, t + 1, None], trans_t)
+        new = _pull(emis[:, t + 1] * b / scale[:, t + 1, None], chain.trans)
         if not all_valid[t + 1]:
             new = torch.where(mask[:, t + 1, None], new, torch.ones_like(new))
         beta[:, t] = new
@@ -239,7 +266,10 @@ def _scaled_posterior(chain: _Chain, alpha: Tensor, scale: Tensor) -> Posterior:
     w = (chain.emis * beta / scale[..., None] * chain.mask[..., None])[:, 1:]
     a = alpha[:, :-1]
     S = chain.shape[2]
-    if chain.batched_trans:
+    if chain.sparse:
+        counts = chain.trans.with_values(_sparse_pairs(a.reshape(-1, S), w.reshape(-1, S),
+                                                       chain.trans.index) * chain.trans.values)
+    elif chain.batched_trans:
         counts = (torch.einsum("bts,btr->bsr", a, w) * chain.trans).sum(0)
     else:
         counts = (a.reshape(-1, S).T @ w.reshape(-1, S)) * chain.trans
@@ -247,10 +277,29 @@ def _scaled_posterior(chain: _Chain, alpha: Tensor, scale: Tensor) -> Posterior:
                      transition_counts=counts, initial_counts=gamma[:, 0].sum(0))
 
 
+def _sparse_pairs(a: Tensor, w: Tensor, index: Tensor, budget: int = 2**24) -> Tensor:
+    """(S, K) sum_n a[n, i] w[n, index[i, k]] for (N, S) a and w, in memory-bounded chunks."""
+    S, K = index.shape
+    out = torch.zeros(S, K, dtype=a.dtype, device=a.device)
+    step = max(1, budget // (S * K))
+    for start in range(0, a.shape[0], step):
+        out += (a[start:start + step, :, None] * w[start:start + step][:, index]).sum(0)
+    return out
+
+
 # ---------------------------------------------------------------- log-space fallback
-def _log_matvec(x: Tensor, log_trans: Tensor) -> Tensor:
-    """log(exp(x) @ exp(log_trans)) for (B, S) rows and (S, S) or (B, S, S) matrices."""
+def _log_matvec(x: Tensor, log_trans: Tensor | RowSparse) -> Tensor:
+    """log(exp(x) @ exp(log_trans)) for (B, S) rows and (S, S), (B, S, S) or sparse matrices."""
+    if isinstance(log_trans, RowSparse):
+        return log_trans.log_left(x)
     return torch.logsumexp(x.unsqueeze(-1) + log_trans, dim=-2)
+
+
+def _log_pull(x: Tensor, log_trans: Tensor | RowSparse) -> Tensor:
+    """log(exp(log_trans) @ exp(x)) per trajectory for (B, S) columns."""
+    if isinstance(log_trans, RowSparse):
+        return log_trans.log_right(x)
+    return _log_matvec(x, log_trans.transpose(-1, -2))
 
 
 def _log_forward(chain: _Chain, strict: bool = True) -> Tensor:
@@ -289,19 +338,25 @@ def _log_posterior(chain: _Chain) -> Posterior:
     B, T, S = chain.shape
     log_alpha = _log_forward(chain)
     ll = torch.logsumexp(_last(log_alpha, chain.lengths), -1)
-    log_trans_t = chain.log_trans.transpose(-1, -2)
     log_beta = torch.zeros_like(log_alpha)
-    counts = torch.zeros(S, S, dtype=log_alpha.dtype, device=log_alpha.device)
+    sparse = chain.sparse
+    width = chain.log_trans.index.shape[1] if sparse else S
+    counts = torch.zeros(S, width, dtype=log_alpha.dtype, device=log_alpha.device)
     lb = log_beta[:, T - 1]
     for t in range(T - 2, -1, -1):
         valid = chain.mask[:, t + 1]
         ahead = chain.log_obs[:, t + 1] + lb  # log p(y_{t+1}, y_>t+1 | s_{t+1})
-        pair = (log_alpha[:, t, :, None] + chain.log_trans + ahead[:, None, :]
-                - ll[:, None, None])
+        if sparse:
+            pair = chain.log_trans.values + ahead[:, chain.log_trans.index]  # (B, S, K)
+        else:
+            pair = chain.log_trans + ahead[:, None, :]
+        pair = log_alpha[:, t, :, None] + pair - ll[:, None, None]
         counts += (pair.exp() * valid[:, None, None]).sum(0)
-        lb = torch.where(valid[:, None], _log_matvec(ahead, log_trans_t), lb)
+        lb = torch.where(valid[:, None], _log_pull(ahead, chain.log_trans), lb)
         log_beta[:, t] = lb
     gamma = (log_alpha + log_beta - ll[:, None, None]).exp() * chain.mask[..., None]
+    if sparse:
+        counts = chain.log_trans.with_values(counts)
     return Posterior(log_likelihood=ll.double(), state_marginals=gamma,
                      transition_counts=counts, initial_counts=gamma[:, 0].sum(0))
 
@@ -336,7 +391,9 @@ def forward_backward(log_init, log_trans, log_obs, lengths=None) -> Posterior:
     if safe.any():
         fast = _scaled_posterior(_rows(chain, safe), alpha[safe], scale[safe])
         ll[safe], gamma[safe] = fast.log_likelihood, fast.state_marginals
-        counts, initial = counts + fast.transition_counts, initial + fast.initial_counts
+        initial = initial + fast.initial_counts
+        counts = counts.with_values(counts.values + fast.transition_counts.values) \
+            if chain.sparse else counts + fast.transition_counts
     return Posterior(log_likelihood=ll, state_marginals=gamma, transition_counts=counts,
                      initial_counts=initial)
 
@@ -387,7 +444,10 @@ def viterbi(log_init, log_trans, log_obs, lengths=None) -> tuple[Tensor, Tensor]
     back = torch.empty(B, T, S, dtype=torch.long, device=mask.device)
     delta = chain.log_init + chain.log_obs[:, 0]
     for t in range(1, T):
-        best, arg = (delta.unsqueeze(-1) + chain.log_trans).max(dim=-2)
+        if chain.sparse:
+            best, arg = chain.log_trans.max_left(delta)
+        else:
+            best, arg = (delta.unsqueeze(-1) + chain.log_trans).max(dim=-2)
         new = best + chain.log_obs[:, t]
         if not all_valid[t]:
             valid = mask[:, t, None]
@@ -422,7 +482,10 @@ def sample_paths(log_init, log_trans, log_obs, lengths=None, *, num_samples: int
     chain = _prepare(log_init, log_trans, log_obs, lengths)
     log_alpha = _filtered_log(chain)
     B, T, S = chain.shape
-    log_trans_t = chain.log_trans.transpose(-1, -2)
+    if chain.sparse:
+        log_trans_t = chain.log_trans.transpose(fill=float("-inf"))
+    else:
+        log_trans_t = chain.log_trans.transpose(-1, -2)
     batch = torch.arange(B, device=log_alpha.device).expand(num_samples, B)
     paths = torch.full((num_samples, B, T), -1, dtype=torch.long, device=log_alpha.device)
     state = paths[:, :, 0]
@@ -432,7 +495,13 @@ def sample_paths(log_init, log_trans, log_obs, lengths=None, *, num_samples: int
         inside = (t < chain.lengths - 1).expand(num_samples, B)
         if inside.any():
             nxt = state.clamp(min=0)
-            back = log_trans_t[nxt] if log_trans_t.dim() == 2 else log_trans_t[batch, nxt]
+            if chain.sparse:  # column nxt of log P, scattered into (n, B, S)
+                back = torch.full_like(weights, float("-inf")).scatter_reduce(
+                    -1, log_trans_t.index[nxt], log_trans_t.values[nxt], reduce="amax")
+            elif log_trans_t.dim() == 2:
+                back = log_trans_t[nxt]
+            else:
+                back = log_trans_t[batch, nxt]
             weights = torch.where(inside[..., None], weights + back, weights)
         weights = (weights - weights.amax(-1, keepdim=True)).exp()
         draw = categorical(weights, generator)

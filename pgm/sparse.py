@@ -1,0 +1,144 @@
+"""Row-sparse (S, S) matrices for chains whose states have few successors.
+
+A :class:`RowSparse` stores row ``i`` as ``K`` (column, value) pairs: ``index[i, k]`` and
+``values[i, k]``; unused slots repeat a valid column with value 0 (or -inf for log potentials).
+Grid worlds and Gymnasium environments have ``K <= 5``-ish successors per state, so one
+propagation step costs O(B S K) instead of O(B S^2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from .errors import ModelError
+
+__all__ = ["RowSparse"]
+
+
+@dataclass(frozen=True)
+class RowSparse:
+    """An (S, S) matrix by rows: ``M[i, index[i, k]] += values[i, k]``.
+
+    Attributes:
+        index: (S, K) int64 column of each stored entry; a column may repeat within a row
+            only in empty slots (value 0, or -inf for log potentials).
+        values: (S, K) float entries (probabilities, counts, or log potentials with -inf for
+            empty slots).
+    """
+
+    index: Tensor
+    values: Tensor
+
+    def __post_init__(self):
+        index, values = self.index, self.values
+        if index.dim() != 2 or index.shape != values.shape or index.shape[0] == 0:
+            raise ModelError(f"RowSparse needs (S, K) index and values of one shape, got "
+                             f"{tuple(index.shape)} and {tuple(values.shape)}")
+        if index.is_floating_point() or index.dtype == torch.bool:
+            raise ModelError(f"RowSparse index must be integers, got {index.dtype}")
+        if ((index < 0) | (index >= index.shape[0])).any():
+            i = int(((index < 0) | (index >= index.shape[0])).nonzero()[0, 0])
+            raise ModelError(f"RowSparse row {i} refers to a column outside 0..{len(index) - 1}: "
+                             f"{index[i].tolist()}")
+
+    @property
+    def n_states(self) -> int:
+        return self.index.shape[0]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.n_states, self.n_states)
+
+    def with_values(self, values: Tensor) -> RowSparse:
+        """The same sparsity pattern with other (S, K) values."""
+        return RowSparse(self.index, values)
+
+    def to_dense(self, fill: float = 0.0) -> Tensor:
+        """The dense (S, S) matrix, absent entries ``fill`` (``-inf`` for log potentials)."""
+        S = self.n_states
+        if fill == float("-inf"):
+            return RowSparse(self.index, self.values.exp()).to_dense().log()
+        dense = torch.zeros(S, S, dtype=self.values.dtype, device=self.values.device)
+        dense.scatter_add_(1, self.index, self.values)
+        if fill != 0.0:
+            present = torch.zeros(S, S, dtype=torch.bool, device=dense.device)
+            present.scatter_(1, self.index, True)
+            dense = torch.where(present, dense, torch.full_like(dense, fill))
+        return dense
+
+    @classmethod
+    def from_dense(cls, dense: Tensor, fill: float = 0.0) -> RowSparse:
+        """Keep the entries of each row that differ from ``fill`` (K = the fullest row)."""
+        if dense.dim() != 2 or dense.shape[0] != dense.shape[1]:
+            raise ModelError(f"from_dense needs a square matrix, got {tuple(dense.shape)}")
+        keep = dense != fill
+        K = max(int(keep.sum(-1).max()), 1)
+        order = torch.argsort((~keep).to(torch.int8), dim=-1, stable=True)[:, :K]
+        values = dense.gather(1, order)
+        kept = keep.gather(1, order)
+        return cls(order, torch.where(kept, values, torch.full_like(values, fill)))
+
+    def transpose(self, fill: float = 0.0) -> RowSparse:
+        """The transpose as a RowSparse (columns become rows; K = the fullest column)."""
+        S, K = self.index.shape
+        rows = torch.arange(S, device=self.index.device).repeat_interleave(K)
+        cols = self.index.reshape(-1)
+        vals = self.values.reshape(-1)
+        real = vals != fill
+        rows, cols, vals = rows[real], cols[real], vals[real]
+        order = torch.argsort(cols, stable=True)
+        rows, cols, vals = rows[order], cols[order], vals[order]
+        counts = torch.bincount(cols, minlength=S)
+        width = max(int(counts.max()) if len(counts) else 1, 1)
+        start = torch.cumsum(counts, 0) - counts
+        slot = torch.arange(len(cols), device=cols.device) - start[cols]
+        index = torch.arange(S, device=cols.device)[:, None].repeat(1, width)
+        values = torch.full((S, width), fill, dtype=self.values.dtype, device=vals.device)
+        index[cols, slot] = rows
+        values[cols, slot] = vals
+        return RowSparse(index, values)
+
+    # ------------------------------------------------------------------ products
+    def left(self, x: Tensor) -> Tensor:
+        """(B, S) row vectors times the matrix: ``x @ M``."""
+        B = x.shape[0]
+        out = torch.zeros(B, self.n_states, dtype=x.dtype, device=x.device)
+        contrib = (x.unsqueeze(-1) * self.values).reshape(B, -1)
+        return out.index_add_(1, self.index.reshape(-1), contrib)
+
+    def right(self, x: Tensor) -> Tensor:
+        """The matrix times (B, S) column vectors: ``(M @ x.T).T``."""
+        return (self.values * x[:, self.index]).sum(-1)
+
+    def log_left(self, x: Tensor) -> Tensor:
+        """``log(exp(x) @ exp(M))`` for log potentials: (B, S) -> (B, S), exact in log space."""
+        B, S = x.shape[0], self.n_states
+        terms = (x.unsqueeze(-1) + self.values).reshape(B, -1)
+        cols = self.index.reshape(-1).expand(B, -1)
+        top = torch.full((B, S), float("-inf"), dtype=x.dtype, device=x.device)
+        top = top.scatter_reduce(1, cols, terms, reduce="amax")
+        safe = torch.where(torch.isfinite(top), top, torch.zeros_like(top))
+        acc = torch.zeros(B, S, dtype=x.dtype, device=x.device)
+        acc.index_add_(1, self.index.reshape(-1), (terms - safe.gather(1, cols)).exp())
+        return acc.log() + safe
+
+    def log_right(self, x: Tensor) -> Tensor:
+        """``log(exp(M) @ exp(x))`` per row for log potentials: (B, S) -> (B, S)."""
+        return torch.logsumexp(self.values + x[:, self.index], dim=-1)
+
+    def max_left(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Max-product step: ``max_i x[b, i] + M[i, j]`` and its lowest argmax ``i`` (B, S)."""
+        B, S = x.shape[0], self.n_states
+        terms = (x.unsqueeze(-1) + self.values).reshape(B, -1)
+        cols = self.index.reshape(-1).expand(B, -1)
+        best = torch.full((B, S), float("-inf"), dtype=x.dtype, device=x.device)
+        best = best.scatter_reduce(1, cols, terms, reduce="amax")
+        source = torch.arange(S, device=x.device).repeat_interleave(self.index.shape[1])
+        hit = terms == best.gather(1, cols)
+        candidates = torch.where(hit, source.expand(B, -1), torch.full_like(cols, S))
+        arg = torch.full((B, S), S, dtype=torch.long, device=x.device)
+        arg = arg.scatter_reduce(1, cols, candidates, reduce="amin")
+        return best, arg.clamp_(max=S - 1)

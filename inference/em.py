@@ -80,24 +80,52 @@ class EMResult:
 @dataclass(frozen=True)
 class _Statistics:
     log_likelihood: float
-    transition_counts: Tensor  # (S, S)
+    transition_counts: Tensor  # (S, K) on the slots of the environment's successor table
     initial_counts: Tensor  # (S,)
 
 
+#: Bytes the engine's (b, T, S) arrays may take at once; trajectories are processed in chunks.
+MEMORY_BUDGET = 2**30
+
+
+def _chunks(lengths: Tensor, n_states: int, budget: float) -> list[Tensor]:
+    """Trajectory index groups whose forward-backward arrays (~6 b T S float64) fit ``budget``."""
+    per = 6 * int(lengths.max()) * n_states * 8
+    size = max(1, int(budget // per))
+    return list(torch.arange(len(lengths)).split(size))
+
+
+def _on_successors(env, counts) -> Tensor:
+    """Transition counts (dense (S, S) or RowSparse on the successor table) as (S, K) slots."""
+    index, probs = env.successor_table()
+    if isinstance(counts, pgm.RowSparse):
+        return counts.values
+    return counts.gather(1, index) * (probs > 0).any(0)  # padding slots count nothing
+
+
 def expected_counts(model: PolicyRecognition, demos: Demonstrations, policy,
-                    engine: str = "chain", log_obs: Tensor | None = None) -> _Statistics:
+                    engine: str = "chain", log_obs: Tensor | None = None, *,
+                    memory_budget: float = MEMORY_BUDGET) -> _Statistics:
     """E-step statistics under ``policy`` (deterministic or stochastic) from either engine.
 
-    Returns the total log-likelihood, transition counts (S, S) and initial counts (S,).
-    ``log_obs`` (B, T, S) may be passed to skip recomputing the observation likelihoods.
+    Returns the total log-likelihood, the expected transition counts (S, K) on the slots of
+    ``model.env.successor_table()`` (``N[s, k]`` counts moves ``s -> index[s, k]``) and the
+    initial counts (S,). The chain engine runs on trajectory chunks whose arrays fit
+    ``memory_budget`` bytes; ``log_obs`` (B, T, S) may be passed to skip recomputing the
+    observation likelihoods.
     """
     if engine == "chain":
-        if log_obs is None:
-            log_obs = model.observation_log_likelihood(demos)
-        post = pgm.forward_backward(model.initial.log(), model.transition_matrix(policy).log(),
-                                    log_obs, demos.lengths)
-        return _Statistics(float(post.log_likelihood.sum()), post.transition_counts,
-                           post.initial_counts)
+        log_trans = model.chain_log_transitions(policy)
+        log_lik, counts, initial = 0.0, 0.0, 0.0
+        for rows in _chunks(demos.lengths, model.n_states, memory_budget):
+            part = log_obs[rows] if log_obs is not None else \
+                model.observation_log_likelihood(demos[rows.tolist()])
+            post = pgm.forward_backward(model.initial.log(), log_trans, part,
+                                        demos.lengths[rows])
+            log_lik += float(post.log_likelihood.sum())
+            counts = counts + _on_successors(model.env, post.transition_counts)
+            initial = initial + post.initial_counts
+        return _Statistics(log_lik, counts, initial)
     if engine == "enum":
         S = model.n_states
         init_tilt = torch.zeros(S, dtype=torch.float64, requires_grad=True)
@@ -110,22 +138,25 @@ def expected_counts(model: PolicyRecognition, demos: Demonstrations, policy,
         # transitions must stay at zero, or log T = -inf would poison the M-step
         n = n.clamp(min=0) * (model.transition_matrix(policy) > 0)
         n0 = n0.clamp(min=0) * (model.initial > 0)
-        return _Statistics(float(ll.detach()), n, n0)
+        return _Statistics(float(ll.detach()), _on_successors(model.env, n), n0)
     raise ModelError(f"unknown engine {engine!r}; choose one of {ENGINES}")
 
 
-def _q_table(transitions: Tensor, counts: Tensor) -> Tensor:
-    """Q[s, a] = sum_j N[s, j] log T[a, s, j] (S, A), with 0 log 0 = 0."""
-    return torch.xlogy(counts.unsqueeze(0), transitions).sum(-1).T
+def _q_table(successor_probs: Tensor, counts: Tensor) -> Tensor:
+    """Q[s, a] = sum_k N[s, k] log T[a, s, index[s, k]] (S, A), with 0 log 0 = 0.
 
-
-def _soft_update(transitions: Tensor, w: Tensor, counts: Tensor) -> Tensor:
-    """M-step of the relaxed policy: w[s] ∝ C[s] with the expected state-action counts
-    C[s, a] = w[s, a] sum_j T[a, s, j] N[s, j] / T_w[s, j]. Unvisited states keep their row.
+    ``successor_probs`` (A, S, K) and ``counts`` (S, K) live on the successor table's slots.
     """
-    t_w = torch.einsum("sa,asj->sj", w, transitions)
+    return torch.xlogy(counts.unsqueeze(0), successor_probs).sum(-1).T
+
+
+def _soft_update(successor_probs: Tensor, w: Tensor, counts: Tensor) -> Tensor:
+    """M-step of the relaxed policy: w[s] ∝ C[s] with the expected state-action counts
+    C[s, a] = w[s, a] sum_k T[a, s, k] N[s, k] / T_w[s, k]. Unvisited states keep their row.
+    """
+    t_w = torch.einsum("sa,ask->sk", w, successor_probs)
     ratio = torch.where(t_w > 0, counts / t_w, torch.zeros_like(counts))
-    c = w * torch.einsum("asj,sj->sa", transitions, ratio)
+    c = w * torch.einsum("ask,sk->sa", successor_probs, ratio)
     total = c.sum(-1, keepdim=True)
     # a state left fewer than ~1e-200 times in expectation is unvisited: its row keeps its value
     # (dividing subnormal counts would not give a distribution)
@@ -182,8 +213,10 @@ class _Fit:
     def __init__(self, model, demos, prior, engine, learn_initial, tol, bar):
         self.demos, self.prior, self.engine = demos, prior, engine
         self.learn_initial, self.tol, self.bar = learn_initial, tol, bar
-        self.trans = model.env.transitions
-        self.log_obs = model.observation_log_likelihood(demos) if engine == "chain" else None
+        self.trans = model.env.successor_table()[1]  # (A, S, K)
+        size = len(demos) * int(demos.lengths.max()) * model.n_states * 8
+        cache = engine == "chain" and size <= MEMORY_BUDGET / 4
+        self.log_obs = model.observation_log_likelihood(demos) if cache else None
 
     def e_step(self, model, policy) -> tuple[_Statistics, PolicyRecognition]:
         """Statistics under ``policy``, and the model with its initial re-estimated if asked."""

@@ -104,6 +104,65 @@ def _grid_edges(cells: Sequence[tuple[int, int]]) -> torch.Tensor:
     return torch.as_tensor(sorted(edges), dtype=torch.int64)
 
 
+#: Largest dense (A, S, S) float64 transition table that ``Environment.transitions`` builds.
+DENSE_LIMIT_BYTES = 2**30
+
+
+def _check_dense(transitions: Any) -> torch.Tensor:
+    """Validate a dense (A, S, S) table of p(s' | s, a)."""
+    T = as_float64(transitions, "transitions")
+    if T.dim() != 3:
+        raise ModelError(
+            f"transitions must be 3-D with shape (A, S, S) = (actions, states, next states), "
+            f"got {T.dim()}-D shape {tuple(T.shape)}; for a single action use T[None]."
+        )
+    A, S, S2 = T.shape
+    if S != S2:
+        raise ModelError(
+            f"transitions must have shape (A, S, S) with square last two axes, got "
+            f"{tuple(T.shape)}; axis order is T[a, s, s'] = p(s' | s, a)."
+        )
+    if A < 1 or S < 1:
+        raise ModelError(
+            f"transitions has shape {tuple(T.shape)}: need at least 1 action and 1 state."
+        )
+    T = probability_table(
+        T, "transitions", ("action", "state", "next state"),
+        hint="Each row is p(. | s, a): normalise with T / T.sum(-1, keepdim=True), and check "
+             "the axis order is T[a, s, s'].")
+    return T
+
+
+def _successor_form(T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(index (S, K), probs (A, S, K)) of a dense (A, S, S) table, K = the widest support."""
+    A, S, _ = T.shape
+    support = (T > 0).any(0)  # (S, S)
+    K = max(int(support.sum(-1).max()), 1)
+    index = torch.argsort((~support).to(torch.int8), dim=-1, stable=True)[:, :K]
+    return index, T.gather(2, index.expand(A, S, K))
+
+
+def _check_successors(index: Any, probs: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """Validate a successor table: index (S, K) ints in 0..S-1, probs (A, S, K) rows sum to 1."""
+    index = torch.as_tensor(index)
+    if index.dim() != 2 or index.numel() == 0 or index.is_floating_point() or \
+            index.dtype == torch.bool:
+        raise ModelError(f"successor index must be a non-empty (S, K) integer array, got shape "
+                         f"{tuple(index.shape)} and dtype {index.dtype}")
+    S, K = index.shape
+    bad = (index < 0) | (index >= S)
+    if bad.any():
+        s = int(bad.nonzero()[0, 0])
+        raise ModelError(f"successor index row {s} refers to a state outside 0..{S - 1}: "
+                         f"{index[s].tolist()}")
+    probs = probability_table(probs, "successor probs", ("action", "state", "slot"),
+                              hint="Each row is p(. | s, a) over the row's successor slots.")
+    if probs.shape[1:] != (S, K):
+        raise ModelError(f"successor probs must have shape (A, S, K) = (A, {S}, {K}), got "
+                         f"{tuple(probs.shape)}")
+    return index.long(), probs
+
+
 # --------------------------------------------------------------------------------------------
 # Environment
 # --------------------------------------------------------------------------------------------
@@ -134,35 +193,27 @@ class Environment:
 
     def __init__(
         self,
-        transitions: Any,
+        transitions: Any = None,
         *,
+        successors: tuple[Any, Any] | None = None,
         coords: Any = None,
         neighbors: Any = None,
         action_names: Sequence[str] | None = None,
         name: str | None = None,
     ) -> None:
-        T = as_float64(transitions, "transitions")
-        if T.dim() != 3:
-            raise ModelError(
-                f"transitions must be 3-D with shape (A, S, S) = (actions, states, next states), "
-                f"got {T.dim()}-D shape {tuple(T.shape)}; for a single action use T[None]."
-            )
-        A, S, S2 = T.shape
-        if S != S2:
-            raise ModelError(
-                f"transitions must have shape (A, S, S) with square last two axes, got "
-                f"{tuple(T.shape)}; axis order is T[a, s, s'] = p(s' | s, a)."
-            )
-        if A < 1 or S < 1:
-            raise ModelError(
-                f"transitions has shape {tuple(T.shape)}: need at least 1 action and 1 state."
-            )
-        T = probability_table(
-            T, "transitions", ("action", "state", "next state"),
-            hint="Each row is p(. | s, a): normalise with T / T.sum(-1, keepdim=True), and check "
-                 "the axis order is T[a, s, s'].")
-        self._transitions = T
+        if (transitions is None) == (successors is None):
+            raise ModelError("give either transitions (A, S, S) or successors=(index (S, K), "
+                             "probs (A, S, K)), not both or neither")
+        if transitions is None:
+            self._succ_index, self._succ_probs = _check_successors(*successors)
+            self._dense: torch.Tensor | None = None
+        else:
+            self._dense = _check_dense(transitions)
+            self._succ_index, self._succ_probs = _successor_form(self._dense)
+        A, S = self.n_actions, self.n_states
+        self._init_annotations(coords, neighbors, action_names, name, S, A)
 
+    def _init_annotations(self, coords, neighbors, action_names, name, S: int, A: int) -> None:
         if coords is None:
             self._coords = None
         else:
@@ -212,18 +263,45 @@ class Environment:
 
     @property
     def transitions(self) -> torch.Tensor:
-        """float64 tensor ``(A, S, S)``, ``transitions[a, s, s'] = p(s' | s, a)``."""
-        return self._transitions
+        """float64 tensor ``(A, S, S)``, ``transitions[a, s, s'] = p(s' | s, a)``.
+
+        Built from the successor table on first use; refused (ModelError) above
+        ``DENSE_LIMIT_BYTES``, where the successor table is the only form.
+        """
+        if self._dense is None:
+            A, S = self.n_actions, self.n_states
+            if A * S * S * 8 > DENSE_LIMIT_BYTES:
+                raise ModelError(
+                    f"the dense (A, S, S) = ({A}, {S}, {S}) transition table would take "
+                    f"{A * S * S * 8 / 2**30:.1f} GiB; use env.successor_table() (the sparse "
+                    f"form that the engine and EM use for large environments)")
+            index = self._succ_index.expand(A, S, -1)
+            self._dense = torch.zeros(A, S, S, dtype=torch.float64).scatter_add_(
+                2, index, self._succ_probs)
+        return self._dense
+
+    def successor_table(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The sparse form: ``index`` (S, K) int64 successor states of each state (the union
+        over actions) and ``probs`` (A, S, K) with ``probs[a, s, k] = p(index[s, k] | s, a)``.
+
+        Unused slots of a row have probability 0 (and may repeat a column). Treat as read-only.
+        """
+        return self._succ_index, self._succ_probs
+
+    @property
+    def max_successors(self) -> int:
+        """K: the largest number of successor states of any state."""
+        return int(self._succ_index.shape[1])
 
     @property
     def n_states(self) -> int:
         """Number of states ``S``."""
-        return int(self._transitions.shape[1])
+        return int(self._succ_index.shape[0])
 
     @property
     def n_actions(self) -> int:
         """Number of actions ``A``."""
-        return int(self._transitions.shape[0])
+        return int(self._succ_probs.shape[0])
 
     @property
     def coords(self) -> torch.Tensor | None:
@@ -255,11 +333,9 @@ class Environment:
             ``transitions[a, s, s'] > 0`` for some action ``a``.
         """
         if self._successors is None:
-            reach = (self._transitions > 0).any(0)  # (S, S)
-            self._successors = [
-                torch.nonzero(reach[s], as_tuple=False).flatten().to(torch.int64)
-                for s in range(self.n_states)
-            ]
+            reach = (self._succ_probs > 0).any(0)  # (S, K)
+            self._successors = [torch.unique(self._succ_index[s][reach[s]])
+                                for s in range(self.n_states)]
         return [t.clone() for t in self._successors]
 
     # -- serialisation --------------------------------------------------------------------------
@@ -276,7 +352,7 @@ class Environment:
             return json.loads(json.dumps(self._source))
         return {
             "kind": "tabular",
-            "transitions": self._transitions.tolist(),
+            "transitions": self.transitions.tolist(),
             "coords": None if self._coords is None else self._coords.tolist(),
             "neighbors": None if self._neighbors is None else self._neighbors.tolist(),
             "action_names": list(self._action_names),
@@ -403,17 +479,21 @@ class GridWorld(Environment):
         other = slip / (A - 1)
         weight = np.full((A, A), other)
         np.fill_diagonal(weight, 1.0 - slip)
-        T = np.zeros((A, S, S))
-        rows = np.arange(S)
-        for a in range(A):
+        # successors of s: the distinct targets over executed actions (K <= A), padded with
+        # the first one at probability 0
+        K = max(len(set(target[:, s].tolist())) for s in range(S))
+        index = np.empty((S, K), dtype=np.int64)
+        probs = np.zeros((A, S, K))
+        for s in range(S):
+            distinct = sorted(set(target[:, s].tolist()))
+            index[s] = distinct + [distinct[0]] * (K - len(distinct))
             for b in range(A):
-                if weight[a, b] > 0:
-                    np.add.at(T[a], (rows, target[b]), weight[a, b])
+                k = distinct.index(int(target[b, s]))
+                probs[:, s, k] += weight[:, b]
         # Remove the last-ulp drift of the float sums so rows are exactly normalised.
-        T /= T.sum(-1, keepdims=True)
-
+        probs /= probs.sum(-1, keepdims=True)
         super().__init__(
-            T,
+            successors=(torch.as_tensor(index), torch.as_tensor(probs)),
             coords=np.asarray(cells, dtype=np.float64),
             neighbors=_grid_edges(cells),
             action_names=list(_MOVE_NAMES[:A]),

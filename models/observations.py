@@ -16,6 +16,7 @@ float64 with a NaN row for a missing one. Padding uses the same marker.
 
 from __future__ import annotations
 
+import functools
 import math
 from abc import ABC, abstractmethod
 
@@ -121,10 +122,15 @@ class ExactObservation(TabularObservation):
         return {"kind": "exact"}
 
 
-class NeighborNoise(TabularObservation):
+class NeighborNoise(ObservationModel):
     """The observed cell is the true one with probability ``p_correct``, else a uniformly chosen
     neighbour of it (``env.neighbors``); a state without neighbours is always observed exactly.
+
+    Stored by neighbour lists (S, D), so large grids cost O(S D), not O(S^2); the dense
+    (S, S) table :attr:`probs` is built on demand (for the Pyro program and small models).
     """
+
+    discrete = True
 
     def __init__(self, env: Environment, p_correct: float):
         if env.neighbors is None:
@@ -134,14 +140,62 @@ class NeighborNoise(TabularObservation):
         if not 0.0 <= p_correct <= 1.0:
             raise ModelError(f"p_correct must lie in [0, 1], got {p_correct}")
         S = env.n_states
-        adjacency = torch.zeros(S, S, dtype=torch.float64)
         edges = torch.as_tensor(env.neighbors, dtype=torch.long).reshape(-1, 2)
-        adjacency[edges[:, 0], edges[:, 1]] = 1.0
-        adjacency[edges[:, 1], edges[:, 0]] = 1.0
-        degree = adjacency.sum(-1, keepdim=True)
-        noise = torch.where(degree > 0, adjacency / degree.clamp(min=1), torch.eye(S))
+        both = torch.cat([edges, edges.flip(-1)])  # directed (s, neighbour) pairs
+        both = both[torch.argsort(both[:, 0] * S + both[:, 1])]
+        degree = torch.bincount(both[:, 0], minlength=S)
+        D = max(int(degree.max()) if len(degree) else 0, 1)
+        slot = torch.arange(len(both)) - (torch.cumsum(degree, 0) - degree)[both[:, 0]]
+        self.neighbor_index = torch.arange(S)[:, None].repeat(1, D)  # padding: the state itself
+        self.neighbor_index[both[:, 0], slot] = both[:, 1]
+        self.neighbor_mask = torch.arange(D)[None] < degree[:, None]  # (S, D)
+        self.degree = degree
         self.p_correct = p_correct
-        super().__init__(p_correct * torch.eye(S, dtype=torch.float64) + (1 - p_correct) * noise)
+        self.n_states = self.n_symbols = S
+        #: p(y = s | s): p_correct, or 1 for a state without neighbours
+        self.p_self = torch.where(degree > 0, torch.tensor(p_correct, dtype=torch.float64),
+                                  torch.tensor(1.0, dtype=torch.float64))
+        #: p(y = n | s) for each neighbour n of s
+        self.p_neighbor = (1 - p_correct) / degree.clamp(min=1).double()
+
+    @functools.cached_property
+    def probs(self) -> Tensor:
+        """The dense (S, S) table p(y | s) (built on first use)."""
+        S = self.n_states
+        table = torch.diag(self.p_self)
+        rows = torch.arange(S)[:, None].expand_as(self.neighbor_index)[self.neighbor_mask]
+        table[rows, self.neighbor_index[self.neighbor_mask]] += \
+            self.p_neighbor[:, None].expand_as(self.neighbor_index)[self.neighbor_mask]
+        return table
+
+    def log_likelihood(self, y: Tensor) -> Tensor:
+        y = torch.as_tensor(y)
+        missing = y < 0
+        obs = y.clamp(min=0)
+        out = torch.full(y.shape + (self.n_states,), -math.inf, dtype=torch.float64)
+        out.scatter_(-1, obs[..., None], self.p_self.log()[obs][..., None])
+        # y is a neighbour n of state s exactly when s is a neighbour of y
+        near = self.neighbor_index[obs]  # (..., D) states s adjacent to y
+        value = torch.where(self.neighbor_mask[obs], self.p_neighbor.log()[near],
+                            torch.tensor(-math.inf, dtype=torch.float64))
+        out.scatter_reduce_(-1, near, value, reduce="amax")
+        return torch.where(missing[..., None], torch.zeros((), dtype=out.dtype), out)
+
+    def distribution(self, states: Tensor) -> Distribution:
+        return Categorical(logits=self.probs.log()[states])
+
+    def sample(self, states: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        u = torch.rand(states.shape, dtype=torch.float64, generator=generator)
+        stay = u < self.p_self[states]
+        # reuse the same uniform for the neighbour choice: (u - p_self) / (1 - p_self)
+        rest = ((u - self.p_self[states]) / (1 - self.p_self[states]).clamp(min=1e-300))
+        pick = (rest * self.degree[states]).long().clamp(min=0)
+        pick = torch.minimum(pick, (self.degree[states] - 1).clamp(min=0))
+        moved = self.neighbor_index[states, pick]
+        return torch.where(stay, states, moved)
+
+    def check(self, y: Tensor, trajectory: int) -> None:
+        TabularObservation.check(self, y, trajectory)
 
     def describe(self) -> dict:
         return {"kind": "neighbor_noise", "p_correct": self.p_correct}

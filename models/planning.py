@@ -53,10 +53,10 @@ def value_iteration(env: Environment, reward, *, terminal=None, gamma: float = 0
     go_on = torch.ones(S, 1, dtype=torch.float64)
     if terminal is not None:
         go_on = (~torch.as_tensor(terminal, dtype=torch.bool)).double()[:, None]
-    trans = env.transitions  # (A, S, S)
+    index, probs = env.successor_table()  # (S, K), (A, S, K)
     value = torch.zeros(S, dtype=torch.float64)
     for _ in range(max_iter):
-        q = reward + gamma * go_on * torch.einsum("asj,j->sa", trans, value)
+        q = reward + gamma * go_on * torch.einsum("ask,sk->sa", probs, value[index])
         new = q.max(-1).values
         if (new - value).abs().max() <= tol * (1 + new.abs().max()):
             return q

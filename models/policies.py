@@ -13,7 +13,8 @@ from torch import Tensor
 from pgm.checks import probability_table
 from pgm.errors import ModelError
 
-__all__ = ["action_probabilities", "is_deterministic", "policy_transitions"]
+__all__ = ["action_probabilities", "is_deterministic", "policy_transitions",
+           "policy_successor_probs"]
 
 
 def is_deterministic(policy) -> bool:
@@ -58,3 +59,8 @@ def action_probabilities(policy, n_states: int, n_actions: int) -> Tensor:
 def policy_transitions(transitions: Tensor, action_probs: Tensor) -> Tensor:
     """The state chain under a policy: ``P[s, s'] = sum_a pi[s, a] T[a, s, s']`` (S, S)."""
     return torch.einsum("sa,asj->sj", action_probs, transitions)
+
+
+def policy_successor_probs(successor_probs: Tensor, action_probs: Tensor) -> Tensor:
+    """The same chain on the successor table: ``P[s, k] = sum_a pi[s, a] probs[a, s, k]`` (S, K)."""
+    return torch.einsum("sa,ask->sk", action_probs, successor_probs)

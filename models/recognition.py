@@ -32,18 +32,21 @@ from pgm.errors import ModelError
 from .demonstrations import Demonstrations
 from .environments import Environment, environment_from_description
 from .observations import ObservationModel, observation_from_description
-from .policies import action_probabilities, policy_transitions
+from .policies import action_probabilities, policy_successor_probs, policy_transitions
 
 __all__ = ["Potentials", "PolicyRecognition", "model_from_description"]
 
 _ENUM = {"enumerate": "parallel"}
+#: The fast engine uses the successor table when S >= SPARSE_MIN_STATES and K * SPARSE_RATIO <= S.
+SPARSE_MIN_STATES = 256
+SPARSE_RATIO = 8
 
 
 class Potentials(NamedTuple):
     """Chain potentials for :func:`pgm.forward_backward` (unpack with ``*``)."""
 
     log_init: Tensor  # (S,)
-    log_trans: Tensor  # (S, S)
+    log_trans: Tensor | pgm.RowSparse  # (S, S), or row-sparse on the successor table
     log_obs: Tensor  # (B, T, S)
     lengths: Tensor  # (B,)
 
@@ -88,6 +91,25 @@ class PolicyRecognition:
         """(S, A) ``p(a | s)`` of a deterministic (S,) or stochastic (S, A) policy."""
         return action_probabilities(policy, self.n_states, self.n_actions)
 
+    @property
+    def sparse(self) -> bool:
+        """Whether the fast engine runs on the successor table (row-sparse transitions).
+
+        It pays when states have few successors compared with the state count:
+        ``S >= SPARSE_MIN_STATES`` and ``K * SPARSE_RATIO <= S``.
+        """
+        S, K = self.n_states, self.env.max_successors
+        return S >= SPARSE_MIN_STATES and K * SPARSE_RATIO <= S
+
+    def chain_log_transitions(self, policy) -> Tensor | pgm.RowSparse:
+        """log P_pi for the fast engine: dense (S, S), or a :class:`pgm.RowSparse` on the
+        environment's successor table when :attr:`sparse`."""
+        probs = self.action_probabilities(policy)
+        if self.sparse:
+            index, succ = self.env.successor_table()
+            return pgm.RowSparse(index, policy_successor_probs(succ, probs).log())
+        return policy_transitions(self.env.transitions, probs).log()
+
     def transition_matrix(self, policy) -> Tensor:
         """(S, S) state chain ``P_pi[s, s'] = sum_a pi[s, a] T[a, s, s']``."""
         return policy_transitions(self.env.transitions, self.action_probabilities(policy))
@@ -111,7 +133,7 @@ class PolicyRecognition:
 
     def potentials(self, demos: Demonstrations, policy) -> Potentials:
         """Chain potentials of the marginal state chain under ``policy``."""
-        log_trans = self.transition_matrix(policy).log()
+        log_trans = self.chain_log_transitions(policy)
         return Potentials(self.initial.log(), log_trans, self.observation_log_likelihood(demos),
                           demos.lengths)
 
@@ -208,6 +230,7 @@ class PolicyRecognition:
             if not isinstance(value, int) or value < 1:
                 raise ModelError(f"{name} must be a positive integer, got {value!r}")
         probs = self.action_probabilities(policy)
+        index, succ = self.env.successor_table()
         gen = torch.Generator()
         gen.manual_seed(seed if seed is not None else torch.seed())
         B, T = n_trajectories, length
@@ -219,7 +242,8 @@ class PolicyRecognition:
             a = categorical(probs[s], gen)
             actions[:, t] = a
             if t + 1 < T:
-                s = categorical(self.env.transitions[a, s], gen)
+                slot = categorical(succ[a, s], gen)
+                s = index[s, slot]
         obs = self.observation.sample(states.reshape(-1), gen)
         obs = obs.reshape((B, T) + obs.shape[1:])
         return Demonstrations(list(obs), list(states), list(actions),

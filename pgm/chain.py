@@ -267,24 +267,14 @@ def _scaled_posterior(chain: _Chain, alpha: Tensor, scale: Tensor) -> Posterior:
     a = alpha[:, :-1]
     S = chain.shape[2]
     if chain.sparse:
-        counts = chain.trans.with_values(_sparse_pairs(a.reshape(-1, S), w.reshape(-1, S),
-                                                       chain.trans.index) * chain.trans.values)
+        pairs = chain.trans.pairs(a.reshape(-1, S), w.reshape(-1, S))
+        counts = chain.trans.with_values(pairs * chain.trans.values)
     elif chain.batched_trans:
         counts = (torch.einsum("bts,btr->bsr", a, w) * chain.trans).sum(0)
     else:
         counts = (a.reshape(-1, S).T @ w.reshape(-1, S)) * chain.trans
     return Posterior(log_likelihood=_log_likelihood(chain, scale), state_marginals=gamma,
                      transition_counts=counts, initial_counts=gamma[:, 0].sum(0))
-
-
-def _sparse_pairs(a: Tensor, w: Tensor, index: Tensor, budget: int = 2**24) -> Tensor:
-    """(S, K) sum_n a[n, i] w[n, index[i, k]] for (N, S) a and w, in memory-bounded chunks."""
-    S, K = index.shape
-    out = torch.zeros(S, K, dtype=a.dtype, device=a.device)
-    step = max(1, budget // (S * K))
-    for start in range(0, a.shape[0], step):
-        out += (a[start:start + step, :, None] * w[start:start + step][:, index]).sum(0)
-    return out
 
 
 # ---------------------------------------------------------------- log-space fallback

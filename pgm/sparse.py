@@ -8,6 +8,8 @@ propagation step costs O(B S K) instead of O(B S^2).
 
 from __future__ import annotations
 
+import functools
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -102,16 +104,54 @@ class RowSparse:
         return RowSparse(index, values)
 
     # ------------------------------------------------------------------ products
+    def _csr(self, transpose: bool) -> Tensor:
+        S, K = self.index.shape
+        rows = torch.arange(S, device=self.index.device).repeat_interleave(K)
+        cols = self.index.reshape(-1)
+        if transpose:
+            rows, cols = cols, rows
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*Sparse CSR tensor support.*")
+            coo = torch.sparse_coo_tensor(torch.stack([rows, cols]), self.values.reshape(-1),
+                                          (S, S), check_invariants=False).coalesce()
+            return coo.to_sparse_csr()
+
+    @functools.cached_property
+    def _csr_rows(self) -> Tensor:
+        return self._csr(transpose=False)
+
+    @functools.cached_property
+    def _csr_columns(self) -> Tensor:
+        return self._csr(transpose=True)
+
+    @functools.cached_property
+    def _slot_positions(self) -> Tensor:
+        """(S, K) position of each slot's (row, column) among the CSR pattern's values."""
+        csr = self._csr_rows
+        S = self.n_states
+        rows = torch.arange(S, device=self.index.device).repeat_interleave(
+            csr.crow_indices().diff())
+        keys = rows * S + csr.col_indices()
+        return torch.searchsorted(keys, torch.arange(S, device=keys.device)[:, None] * S
+                                  + self.index)
+
+    def pairs(self, a: Tensor, w: Tensor) -> Tensor:
+        """(S, K) ``sum_n a[n, i] w[n, index[i, k]]`` for (N, S) ``a`` and ``w``.
+
+        The product ``a^T w`` sampled on the pattern (``torch.sparse.sampled_addmm``): the
+        pairwise statistics of forward-backward in O(N S K).
+        """
+        sampled = torch.sparse.sampled_addmm(self._csr_rows.to(a.dtype), a.T.contiguous(), w,
+                                             beta=0.0)
+        return sampled.values()[self._slot_positions]
+
     def left(self, x: Tensor) -> Tensor:
-        """(B, S) row vectors times the matrix: ``x @ M``."""
-        B = x.shape[0]
-        out = torch.zeros(B, self.n_states, dtype=x.dtype, device=x.device)
-        contrib = (x.unsqueeze(-1) * self.values).reshape(B, -1)
-        return out.index_add_(1, self.index.reshape(-1), contrib)
+        """(B, S) row vectors times the matrix: ``x @ M`` (a CSR product, O(B S K))."""
+        return (self._csr_columns @ x.T).T
 
     def right(self, x: Tensor) -> Tensor:
         """The matrix times (B, S) column vectors: ``(M @ x.T).T``."""
-        return (self.values * x[:, self.index]).sum(-1)
+        return (self._csr_rows @ x.T).T
 
     def log_left(self, x: Tensor) -> Tensor:
         """``log(exp(x) @ exp(M))`` for log potentials: (B, S) -> (B, S), exact in log space."""

@@ -15,6 +15,7 @@ from .base import Prior, argmax_keep
 from .factorised import Categorical, Factorised, Uniform
 from .goal import Boltzmann, GoalDirected
 from .potts import Potts
+from .regions import Regions, RegionsCRP, RegionState
 
 __all__ = ["Boltzmann", "Categorical", "Factorised", "GoalDirected", "Potts", "Prior",
-           "Uniform", "argmax_keep"]
+           "RegionState", "Regions", "RegionsCRP", "Uniform", "argmax_keep"]

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
+import math
 import os
 import re
 import sys
@@ -149,6 +151,18 @@ def _true_policy(meta: dict, n_states: int) -> torch.Tensor | None:
     return policy.long()
 
 
+def _goal(meta: dict, path: Path) -> tuple[int, int] | None:
+    """meta["goal"] as a (row, col) cell to mark on the plot, or None; ModelError if malformed."""
+    goal = meta.get("goal")
+    if goal is None:
+        return None
+    if not (isinstance(goal, list) and len(goal) == 2 and
+            all(isinstance(v, int) and not isinstance(v, bool) for v in goal)):
+        raise ModelError(f"{path}: meta['goal'] must be a [row, col] pair of integers, got "
+                         f"{json.dumps(goal)[:60]}")
+    return goal[0], goal[1]
+
+
 def _accuracies(fitted, true, visited) -> dict:
     from inference.metrics import policy_accuracy
 
@@ -202,9 +216,8 @@ def cmd_demo(args) -> int:
                   f"trajectories x {args.length} steps, observed cell correct with p = "
                   f"{args.p_correct}")
     demos.save(paths["demos.npz"])
-    report.write_json(paths["fit.json"], report.fit_record(
-        model, result, true_policy=true.tolist(), goal=list(goal),
-        accuracy=_accuracies(result.policy, true, visited)))
+    report.write_fit(paths["fit.json"], model, result, true_policy=true.tolist(),
+                     goal=list(goal), accuracy=_accuracies(result.policy, true, visited))
     con.say("wrote:")
     for name, what in (("policy.png", "true vs recovered policy"),
                        ("demos.npz", "the demonstrations, with the model and true policy"),
@@ -293,14 +306,22 @@ def _policy(spec: str, env, seed: int) -> tuple[torch.Tensor, dict]:
     if path.suffix != ".json":
         raise ModelError(f"--policy must be goal:ROW,COL, random or a .json file, got {spec!r}")
     try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ModelError(f"{path} is not a JSON text file ({exc})") from exc
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, a 5000-digit number, ...
         raise ModelError(f"{path} is not valid JSON ({exc})") from exc
     if isinstance(data, dict):  # e.g. the fit.json of `pgm fit`
         if "policy" not in data:
             raise ModelError(f"{path} holds a JSON object without a 'policy' list")
         data = data["policy"]
-    policy = torch.as_tensor(data) if isinstance(data, list) else None
+    policy = None
+    if isinstance(data, list) and all(isinstance(a, int) and not isinstance(a, bool)
+                                      for a in data):
+        try:
+            policy = torch.as_tensor(data, dtype=torch.long)
+        except (OverflowError, RuntimeError, ValueError):  # an action beyond int64
+            policy = None
     if policy is None or policy.dim() != 1 or policy.is_floating_point() or \
             len(policy) != env.n_states:
         raise ModelError(f"{path}: the policy must be a JSON list of {env.n_states} integer "
@@ -335,9 +356,57 @@ def cmd_simulate(args, parser) -> int:
     return 0
 
 
-def cmd_fit(args) -> int:
-    """Fit a deterministic policy by EM to a demonstrations file that describes its model."""
+def em_by_restart(model, demos, *, n_restarts: int, seed: int | None = None, on_restart=None,
+                  **em_kwargs):
+    """``inference.em(model, demos, n_restarts=n_restarts, seed=seed, **em_kwargs)``, one restart
+    per call, so that the best result so far exists between restarts.
+
+    Restart 0 is ``em``'s own (the soft start); restart r > 0 kicks the best policy so far with
+    ``em``'s generator, seeded alike, and runs ``em`` from it (hard EM and polishing), as
+    ``em`` does internally, so the result (policy, objective, history, restarts) is the same as
+    one call with ``n_restarts``. ``on_restart(best, done)`` is called after each of the
+    ``done`` restarts once there is a best result (``best.restarts`` lists the finished ones);
+    a KeyboardInterrupt propagates from the restart it interrupts.
+    """
+    import time
+
     import inference
+    from inference.em import KICK, _kick, _random_table
+    from pgm.errors import ImpossibleData
+
+    start = time.perf_counter()
+    generator = torch.Generator().manual_seed(seed if seed is not None else 0)
+    init = em_kwargs.pop("init", None)
+    best, finals, first_error = None, [], None
+    for restart in range(n_restarts):
+        if restart > 0:
+            init = (_kick(best.policy, model.n_actions, KICK, generator) if best is not None
+                    else _random_table(model.n_states, model.n_actions, generator))
+        try:
+            result = inference.em(model, demos, init=init, n_restarts=1, seed=seed, **em_kwargs)
+        except ImpossibleData as exc:  # this restart began where the data are impossible
+            finals.append(-math.inf)
+            first_error = first_error or exc
+        else:
+            finals.append(result.log_posterior)
+            if best is None or result.log_posterior > best.log_posterior:
+                best = result
+        if best is not None:
+            best = dataclasses.replace(best, restarts=list(finals), seed=seed,
+                                       seconds=time.perf_counter() - start)
+            if on_restart is not None:
+                on_restart(best, restart + 1)
+    if best is None:
+        raise first_error
+    return best
+
+
+def cmd_fit(args) -> int:
+    """Fit a deterministic policy by EM to a demonstrations file that describes its model.
+
+    With ``--output`` the best fit so far is saved after every restart; on Ctrl-C that file is
+    kept, one line says where it is, and the status is 130.
+    """
     from models import model_from_description
 
     from .plots import plot_policies
@@ -361,24 +430,49 @@ def cmd_fit(args) -> int:
         raise ModelError(f"--plot needs an environment with (row, col) coordinates; "
                          f"{_label(model.env)} has none")
     true = _true_policy(demos.meta, model.n_states)
+    goal = _goal(demos.meta, path) if args.plot else None  # checked before the long fit
     con.say(f"{path}: {len(demos)} trajectories; model {model!r}; fitting by EM with "
             f"{args.restarts} restart(s), engine {args.engine}...")
-    result = inference.em(model, demos, n_restarts=args.restarts, seed=args.seed,
-                          max_iter=args.max_iter, learn_initial=args.learn_initial,
-                          engine=args.engine, progress=not args.quiet)
-    report.print_table(report.summary_rows(model, demos, result, true),
-                       title=_title(model, demos))
     visited = demos.visited(model.n_states) if demos.states is not None else None
-    if args.output:
+
+    def fit_extra(result) -> dict:
         extra = {"source": str(path)}
         if true is not None:
             extra.update(true_policy=true.tolist(),
                          accuracy=_accuracies(result.policy, true, visited))
-        report.write_json(args.output, report.fit_record(model, result, **extra))
+        return extra
+
+    saved = []  # restarts done at each checkpoint
+
+    def checkpoint(best, done: int) -> None:
+        """Save the best fit so far after each restart (atomically), if --output was given:
+        Ctrl-C then loses at most the restart it interrupts. The last one is the final file."""
+        if not args.output:
+            return
+        extra = fit_extra(best)
+        if done < args.restarts:
+            extra["partial"] = {"restarts_done": done, "restarts_requested": args.restarts}
+        report.write_fit(args.output, model, best, **extra)
+        saved.append(done)
+
+    try:
+        result = em_by_restart(model, demos, n_restarts=args.restarts, seed=args.seed,
+                               on_restart=checkpoint, max_iter=args.max_iter,
+                               learn_initial=args.learn_initial, engine=args.engine,
+                               progress=not args.quiet)
+    except KeyboardInterrupt:
+        if not saved:
+            raise
+        print(f"{PROG}: interrupted after {saved[-1]} of {args.restarts} restarts; the best fit "
+              f"so far is in {args.output}", file=sys.stderr, flush=True)
+        return 130
+    report.print_table(report.summary_rows(model, demos, result, true),
+                       title=_title(model, demos))
+    if args.output:  # written by the last checkpoint
         con.say(f"wrote {args.output}")
     if args.plot:
         plot_policies(model.env, true, result.policy, visited, args.plot,
-                      goal=demos.meta.get("goal"))
+                      goal=goal)
         con.say(f"wrote {args.plot}")
     return 0
 

@@ -1,4 +1,5 @@
-"""Plain-text summary tables and the JSON record of a fit."""
+"""Plain-text summary tables and the JSON record of a fit (written by
+:func:`inference.results.save_fit`, read back by :func:`inference.results.load_fit`)."""
 
 from __future__ import annotations
 
@@ -11,11 +12,12 @@ import torch
 
 from inference.em import EMResult
 from inference.metrics import policy_accuracy
+from inference.results import fit_to_dict, save_fit
 from models.demonstrations import Demonstrations, atomic_write
 from models.recognition import PolicyRecognition
 
 __all__ = ["accuracy_rows", "fit_record", "format_table", "print_table", "summary_rows",
-           "write_json"]
+           "write_fit", "write_json"]
 
 
 def format_table(rows: list[tuple[str, str]], title: str | None = None) -> str:
@@ -97,26 +99,21 @@ def _finite(x: Any) -> Any:
 
 
 def fit_record(model: PolicyRecognition, result: EMResult, **extra: Any) -> dict:
-    """The JSON-able record of a fit: policy, objective, history, timing and the model.
+    """The JSON-able record of a fit: policy, objective, history, timing, the model, versions.
 
-    ``extra`` entries (e.g. ``true_policy``, ``accuracy``) are added at the top level.
+    Exactly what :func:`write_fit` writes (:func:`inference.results.fit_to_dict`); ``extra``
+    entries (e.g. ``true_policy``, ``accuracy``) are added at the top level.
     """
-    record = {
-        "policy": result.policy.tolist(),
-        "action_names": model.env.action_names,
-        "log_likelihood": result.log_likelihood,
-        "log_posterior": result.log_posterior,
-        "history": list(result.history),
-        "converged": bool(result.converged),
-        "n_iter": int(result.n_iter),
-        "restarts": list(result.restarts),
-        "seed": result.seed,
-        "seconds": result.seconds,
-        "initial": result.initial.tolist(),
-        "model": model.describe(),
-    }
-    record.update(extra)
-    return _finite(record)
+    return fit_to_dict(result, model, extra=extra)
+
+
+def write_fit(path, model: PolicyRecognition, result: EMResult, prior=None, **extra: Any) -> None:
+    """Write the fit's ``fit.json`` atomically with :func:`inference.results.save_fit`.
+
+    ``extra`` entries (e.g. ``source``, ``true_policy``, ``accuracy``) are stored at the top
+    level; :func:`inference.results.load_fit` reads the file back exactly.
+    """
+    save_fit(path, result, model, prior=prior, extra=extra)
 
 
 def write_json(path, data: dict) -> None:

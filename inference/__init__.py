@@ -3,6 +3,7 @@
 from .brute_force import BruteForceResult, brute_force
 from .em import EMResult, em, expected_counts
 from .metrics import policy_accuracy
+from .results import FitRecord, load_fit, save_fit
 from .selection import (
     SelectionResult,
     cross_validate,
@@ -12,6 +13,7 @@ from .selection import (
     trajectory_folds,
 )
 
-__all__ = ["BruteForceResult", "EMResult", "SelectionResult", "brute_force", "cross_validate",
-           "em", "expected_counts", "fit_with_selection", "held_out_log_likelihood",
-           "policy_accuracy", "score_trajectories", "trajectory_folds"]
+__all__ = ["BruteForceResult", "EMResult", "FitRecord", "SelectionResult", "brute_force",
+           "cross_validate", "em", "expected_counts", "fit_with_selection",
+           "held_out_log_likelihood", "load_fit", "policy_accuracy", "save_fit",
+           "score_trajectories", "trajectory_folds"]

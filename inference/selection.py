@@ -25,6 +25,7 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
+import pgm
 from models.demonstrations import Demonstrations
 from models.priors import Prior
 from models.recognition import PolicyRecognition
@@ -146,22 +147,10 @@ def trajectory_folds(n_trajectories: int, n_folds: int, seed: int | None = None)
 
 
 def score_trajectories(model: PolicyRecognition, demos: Demonstrations, policy) -> Tensor:
-    """(B,) ``log p(y_b | policy)``; ``-inf`` for a trajectory impossible under the policy.
-
-    The fast engine raises :class:`pgm.ImpossibleData` for a whole batch when one trajectory
-    has probability zero; here each trajectory of such a batch is then scored alone.
-    """
-    try:
-        return model.log_likelihood(demos, policy)
-    except ImpossibleData:
-        pass
-    scores = torch.empty(len(demos), dtype=torch.float64)
-    for b in range(len(demos)):
-        try:
-            scores[b] = model.log_likelihood(demos[[b]], policy)[0]
-        except ImpossibleData:
-            scores[b] = -math.inf
-    return scores
+    """(B,) ``log p(y_b | policy)`` by the fast engine; ``-inf`` for a trajectory impossible
+    under the policy (where :meth:`PolicyRecognition.log_likelihood` would raise
+    :class:`pgm.ImpossibleData` for the whole batch)."""
+    return pgm.log_likelihood(*model.potentials(demos, policy), impossible="-inf")
 
 
 def _held_out(model, train, test, prior, seed, em_kwargs) -> tuple[Tensor, EMResult]:

@@ -22,7 +22,7 @@ import torch
 
 from pgm.errors import ModelError
 
-from . import experts, report
+from . import experts, priors, report
 
 __all__ = ["build_parser", "main"]
 
@@ -431,8 +431,20 @@ def cmd_fit(args) -> int:
                          f"{_label(model.env)} has none")
     true = _true_policy(demos.meta, model.n_states)
     goal = _goal(demos.meta, path) if args.plot else None  # checked before the long fit
-    con.say(f"{path}: {len(demos)} trajectories; model {model!r}; fitting by EM with "
-            f"{args.restarts} restart(s), engine {args.engine}...")
+    make_prior = priors.prior_factory(args, model.env)
+    beta = args.beta
+    if args.cv:
+        import inference
+
+        selection = inference.cross_validate(model, demos, make_prior, args.cv,
+                                             n_folds=args.folds, seed=args.seed,
+                                             n_restarts=args.restarts, max_iter=args.max_iter)
+        con.say(selection.table())
+        beta = selection.best
+    prior = make_prior(beta)
+    con.say(f"{path}: {len(demos)} trajectories; model {model!r}; prior "
+            f"{priors.describe_prior(args, beta)}; fitting by EM with {args.restarts} "
+            f"restart(s), engine {args.engine}...")
     visited = demos.visited(model.n_states) if demos.states is not None else None
 
     def fit_extra(result) -> dict:
@@ -457,7 +469,7 @@ def cmd_fit(args) -> int:
 
     try:
         result = em_by_restart(model, demos, n_restarts=args.restarts, seed=args.seed,
-                               on_restart=checkpoint, max_iter=args.max_iter,
+                               on_restart=checkpoint, max_iter=args.max_iter, prior=prior,
                                learn_initial=args.learn_initial, engine=args.engine,
                                progress=not args.quiet)
     except KeyboardInterrupt:
@@ -581,6 +593,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="E-step engine: chain (fast) or enum (Pyro TraceEnum) (default chain)")
     fit.add_argument("--output", help="write the fit as JSON here")
     fit.add_argument("--plot", help="draw the recovered (and true) policy here (.png/.svg/.pdf)")
+    priors.add_prior_arguments(fit)
     fit.set_defaults(func=cmd_fit)
 
     render = sub.add_parser("render", parents=[common], help="draw the Figure 3.1 network",

@@ -209,6 +209,12 @@ def cmd_demo(args) -> int:
     visited = demos.visited(env.n_states)
     report.print_table(report.summary_rows(model, demos, result, true),
                        title=_title(model, demos))
+    # the same data under a smoothness prior: MAP-EM says something where ML cannot
+    from models.priors import Potts
+
+    smooth = inference.em(model, demos, Potts(env.neighbors, 1.0), n_restarts=args.restarts,
+                          seed=args.seed, progress=not args.quiet)
+    _compare(true, visited, {"maximum likelihood": result, "Potts prior (beta 1)": smooth})
 
     paths = {name: out / name for name in ("policy.png", "demos.npz", "fit.json")}
     plot_policies(env, true, result.policy, visited, paths["policy.png"], goal=goal,
@@ -225,6 +231,24 @@ def cmd_demo(args) -> int:
         con.say(f"  {paths[name]}  ({what})")
     con.say(f"refit the saved data with: {PROG} fit {paths['demos.npz']} --plot policy.png")
     return 0
+
+
+def _compare(true, visited, fits: dict) -> None:
+    """Print accuracy on visited and unvisited states of several fits side by side."""
+    names = list(fits)
+    width = max(len(n) for n in names) + 2
+    print(f"\n{'':28}" + "".join(f"{n:>{width}}" for n in names))
+    for label, states in (("accuracy, visited states", visited),
+                          ("accuracy, unvisited states", ~visited)):
+        cells = [_accuracy_cell(fits[n].policy, true, states) for n in names]
+        print(f"{label:28}" + "".join(f"{c:>{width}}" for c in cells))
+
+
+def _accuracy_cell(policy, true, states) -> str:
+    import inference
+
+    value = inference.policy_accuracy(policy, true, states)
+    return "n/a" if value != value else f"{value:.3f}"
 
 
 def _label(env) -> str:

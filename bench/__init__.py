@@ -1,0 +1,20 @@
+"""Benchmarks of the exact chain engine (:mod:`pgm.chain`) against its peers.
+
+Peers: hmmlearn's scaled forward-backward (C++), Pyro's TraceEnum_ELBO on the same model
+(:mod:`pgm.enum`), and a dense-matmul roofline of the engine's per-step shapes.
+
+Run ``python -m bench`` (see ``bench/README.md``); each workload runs in a fresh subprocess
+(:mod:`bench._worker`) so that its peak memory is its own. This package imports nothing heavy
+at import time: the worker sets the thread count before torch and numpy load.
+"""
+
+#: Workload names in run order; the definitions live in :mod:`bench.workloads`.
+WORKLOADS = ("W1", "W2", "W3", "W4", "W5")
+
+TITLES = {
+    "W1": "paper scale: 20x20 GridWorld, 50 trajectories x 100 steps (E-step and EM)",
+    "W2": "long: S = 100 (10x10 GridWorld), one trajectory of 100000 steps",
+    "W3": "large sparse: 100x100 GridWorld (S = 10000), 100 trajectories x 1000 steps",
+    "W4": "dense: random dense chains, S = 256 and 1024, 64 trajectories x 1000 steps",
+    "W5": "enumeration: S = 100 (10x10 GridWorld), one trajectory of 1000 steps vs TraceEnum",
+}

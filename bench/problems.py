@@ -1,0 +1,170 @@
+"""Inputs of the workloads: one problem feeds our engine and every peer the same numbers.
+
+A :class:`ChainProblem` holds the chain potentials (initial, evidence) and, per engine variant,
+the transitions our engine takes, plus the discrete form hmmlearn needs: the start vector, the
+dense transition matrix (rows renormalised to sum to 1 in float64), an emission table and the
+integer observations, so that hmmlearn's per-step likelihoods are exactly ours.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+import pgm
+
+#: Engine variants of our transitions: "auto" is what ``model.potentials`` picks (the library's
+#: dense/sparse rule), "dense" forces an (S, S) matrix, "sparse" a :class:`pgm.RowSparse`.
+VARIANTS = ("auto", "dense", "sparse")
+
+
+def has_sparse() -> bool:
+    """Whether this checkout's engine takes row-sparse transitions."""
+    return hasattr(pgm, "RowSparse")
+
+
+@dataclass
+class ChainProblem:
+    """Potentials for our engine and the same model in hmmlearn's terms.
+
+    Attributes:
+        label: a short description (sizes).
+        log_init: (S,) float64.  log_obs: (B, T, S) float64.  lengths: (B,) int64.
+        transitions: {variant: () -> log_trans}, built lazily and cached.
+        init: (S,) numpy start probabilities.  emission: (S, Y) numpy table.
+        observations: (B, T) numpy int64 symbols (every trajectory has length T).
+        dense_probs: () -> (S, S) numpy transition matrix, rows summing to 1.
+        model, demos, policy: the policy-recognition pieces (grid problems only).
+        setup: seconds spent building each piece.
+    """
+
+    label: str
+    log_init: Tensor
+    log_obs: Tensor
+    lengths: Tensor
+    transitions: dict[str, Callable[[], Any]]
+    init: np.ndarray
+    emission: np.ndarray
+    observations: np.ndarray
+    dense_probs: Callable[[], np.ndarray]
+    model: Any = None
+    demos: Any = None
+    policy: Any = None
+    setup: dict[str, float] = field(default_factory=dict)
+    _cache: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(self.log_obs.shape)  # type: ignore[return-value]
+
+    def log_trans(self, variant: str = "auto"):
+        if variant not in self._cache:
+            if variant not in self.transitions:
+                raise KeyError(f"variant {variant!r} not available for {self.label}")
+            self._cache[variant] = self.transitions[variant]()
+        return self._cache[variant]
+
+    def potentials(self, variant: str = "auto", n: int | None = None, T: int | None = None):
+        """(log_init, log_trans, log_obs, lengths), optionally the first ``n`` trajectories
+        cut to their first ``T`` steps."""
+        log_obs, lengths = self.log_obs, self.lengths
+        if n is not None or T is not None:
+            log_obs = log_obs[:n, :T]
+            lengths = lengths[:n].clamp(max=log_obs.shape[1])
+        return self.log_init, self.log_trans(variant), log_obs, lengths
+
+    def hmm_data(self, n: int | None = None, T: int | None = None):
+        """(X (N, 1) int, lengths) for hmmlearn, optionally a sub-problem as in potentials."""
+        obs = self.observations[:n, :T]
+        return obs.reshape(-1, 1), np.full(obs.shape[0], obs.shape[1])
+
+
+def renormalised(p: np.ndarray) -> np.ndarray:
+    p = np.asarray(p, dtype=np.float64)
+    return p / p.sum(-1, keepdims=True)
+
+
+def gridworld(n: int, B: int, T: int, *, seed: int = 0, slip: float = 0.1,
+              p_correct: float = 0.8, evidence: bool = True) -> ChainProblem:
+    """An n x n GridWorld (slip), NeighborNoise observations, a random deterministic policy and
+    B simulated trajectories of T steps. ``evidence=False`` skips the (B, T, S) ``log_obs``
+    (left empty) for problems too large to hold it; the chunked E-step builds it per chunk."""
+    from models.environments import GridWorld
+    from models.observations import NeighborNoise
+    from models.recognition import PolicyRecognition
+
+    setup = {}
+    start = time.perf_counter()
+    env = GridWorld(n, n, slip=slip)
+    setup["environment"] = time.perf_counter() - start
+    start = time.perf_counter()
+    observation = NeighborNoise(env, p_correct)
+    setup["observation model"] = time.perf_counter() - start
+    model = PolicyRecognition(env, observation)
+    S = env.n_states
+    policy = torch.randint(0, env.n_actions, (S,), generator=torch.Generator().manual_seed(seed))
+    start = time.perf_counter()
+    demos = model.simulate(policy, B, T, seed=seed)
+    setup["simulation"] = time.perf_counter() - start
+    start = time.perf_counter()
+    log_obs = model.observation_log_likelihood(demos) if evidence else \
+        torch.empty(B, T, 0, dtype=torch.float64)
+    setup["log_obs"] = time.perf_counter() - start
+
+    def auto():
+        if hasattr(model, "chain_log_transitions"):  # the library's dense/sparse choice
+            return model.chain_log_transitions(policy)
+        return model.transition_matrix(policy).log()
+
+    def successor_probs() -> Tensor:
+        from models.policies import policy_successor_probs
+
+        index, succ = env.successor_table()
+        return index, policy_successor_probs(succ, model.action_probabilities(policy))
+
+    def sparse():
+        index, probs = successor_probs()
+        return pgm.RowSparse(index, probs.log())
+
+    def dense_probs_tensor() -> Tensor:
+        if has_sparse():
+            index, probs = successor_probs()
+            return pgm.RowSparse(index, probs).to_dense()
+        return model.transition_matrix(policy)
+
+    transitions = {"auto": auto, "dense": lambda: dense_probs_tensor().log()}
+    if has_sparse():
+        transitions["sparse"] = sparse
+    observations = demos.padded().numpy()
+    return ChainProblem(
+        label=f"{n}x{n} GridWorld (S = {S}, slip {slip}, NeighborNoise {p_correct}), "
+              f"B = {B} x T = {T}",
+        log_init=model.initial.log(), log_obs=log_obs, lengths=demos.lengths,
+        transitions=transitions, init=model.initial.numpy(),
+        emission=observation.probs.numpy(), observations=observations,
+        dense_probs=lambda: renormalised(dense_probs_tensor().numpy()),
+        model=model, demos=demos, policy=policy, setup=setup)
+
+
+def random_dense(S: int, B: int, T: int, *, Y: int = 16, seed: int = 0) -> ChainProblem:
+    """A random dense HMM: transition rows, initial and emission rows ~ Dirichlet(1), Y symbols
+    drawn uniformly (so every step has full-support evidence)."""
+    rng = np.random.default_rng(seed)
+    P = renormalised(rng.dirichlet(np.ones(S), size=S))
+    init = renormalised(rng.dirichlet(np.ones(S)))
+    emission = renormalised(rng.dirichlet(np.ones(Y), size=S))
+    observations = rng.integers(0, Y, size=(B, T))
+    log_obs = torch.from_numpy(np.ascontiguousarray(np.log(emission).T[observations]))
+    log_P = torch.from_numpy(np.log(P))
+    transitions = {"auto": lambda: log_P, "dense": lambda: log_P}
+    return ChainProblem(
+        label=f"random dense S = {S}, Y = {Y}, B = {B} x T = {T}",
+        log_init=torch.from_numpy(np.log(init)), log_obs=log_obs,
+        lengths=torch.full((B,), T, dtype=torch.long), transitions=transitions, init=init,
+        emission=emission, observations=observations, dense_probs=lambda: P)

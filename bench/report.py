@@ -1,0 +1,240 @@
+"""Tables (terminal and Markdown), the merge of repeated rounds, and the issue's targets."""
+
+from __future__ import annotations
+
+import math
+import statistics
+from typing import Any
+
+HEADER = ["case", "ours: engine", "ours (s)", "peer", "peer (s)", "peer/ours",
+          "max rel diff (log-lik)", "other checks", "peak RSS ours / peer (MiB)"]
+
+
+# ------------------------------------------------------------------------------ formatting
+def fmt_s(x: float | None) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "-"
+    if x >= 100:
+        return f"{x:.0f}"
+    if x >= 0.1:
+        return f"{x:.3g}"
+    return f"{x:.2g}" if x >= 1e-3 else f"{x:.2e}"
+
+
+def fmt_ratio(x: float | None) -> str:
+    if x is None:
+        return "-"
+    return f"{x:.3g}x" if x < 1000 else f"{x:.0f}x"
+
+
+def fmt_diff(x: float | None) -> str:
+    return "-" if x is None else f"{x:.1e}"
+
+
+def _peak(result: dict, phase: str | None) -> str:
+    if phase is None or phase not in result["memory"]:
+        return "-"
+    return f"{result['memory'][phase]['peak']:.0f}"
+
+
+def case_rows(result: dict) -> tuple[list[list[str]], list[str]]:
+    """Table rows of a workload and its footnotes (how extrapolated numbers were obtained)."""
+    rows, notes = [], []
+
+    def mark(timing: dict) -> str:
+        how = timing.get("extrapolated")
+        if not how:
+            return ""
+        if how not in notes:
+            notes.append(how)
+        return f" [{notes.index(how) + 1}]"
+
+    for case in result["cases"]:
+        ours = case["ours"]
+        ours_s = fmt_s(ours["seconds"]) + mark(ours)
+        if len(ours.get("runs", [])) > 1:
+            ours_s += f" (n={len(ours['runs'])})"
+        peers = case["peers"] or [None]
+        for peer in peers:
+            if peer is None:
+                rows.append([case["case"], case["engine"], ours_s, "-", "-", "-", "-", "-",
+                             f"{_peak(result, case['memory'])} / -"])
+                continue
+            ratio = fmt_ratio(peer["ratio"])
+            if len(peer.get("ratio_rounds", [])) > 1:
+                lo, hi = min(peer["ratio_rounds"]), max(peer["ratio_rounds"])
+                ratio += f" ({lo:.3g}-{hi:.3g})"
+            checks = "; ".join(f"{k} {v:.1e}" for k, v in peer["checks"].items()) or "-"
+            rows.append([case["case"], case["engine"], ours_s, peer["peer"],
+                         fmt_s(peer["timing"]["seconds"]) + mark(peer["timing"]), ratio,
+                         fmt_diff(peer["rel_diff"]), checks,
+                         f"{_peak(result, case['memory'])} / {_peak(result, peer['memory'])}"])
+    return rows, notes
+
+
+def _value(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, dict):
+        return "; ".join(f"{k}: {_value(x)}" for k, x in v.items())
+    if isinstance(v, list):
+        return ", ".join(_value(x) for x in v)
+    return str(v)
+
+
+def info_lines(result: dict) -> list[str]:
+    lines = []
+    for key, value in result["info"].items():
+        if isinstance(value, dict) and any(isinstance(v, dict) for v in value.values()):
+            lines.append(f"{key}:")
+            lines += [f"    {k}: {_value(v)}" for k, v in value.items()]
+        else:
+            lines.append(f"{key}: {_value(value)}")
+    return lines
+
+
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    def esc(cell: str) -> str:
+        return cell.replace("|", "\\|")
+
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(esc(c) for c in row) + " |" for row in rows]
+    return "\n".join(out)
+
+
+def text_table(header: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(r[i]) for r in [header] + rows) for i in range(len(header))]
+    line = "  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True))
+    out = [line, "-" * len(line)]
+    out += ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    return "\n".join(out)
+
+
+def format_text(result: dict) -> str:
+    if "error" in result:
+        return f"== {result['workload']}: FAILED\n{result['error']}"
+    rows, notes = case_rows(result)
+    out = [f"== {result['workload']}: {result['title']}", f"   {result['setup']}",
+           text_table(HEADER, rows)]
+    out += [f"   [{i + 1}] {n}" for i, n in enumerate(notes)]
+    out += ["   " + line for line in info_lines(result)]
+    out += [f"   note: {n}" for n in result["notes"]]
+    out.append(f"   wall {result['wall_seconds']:.1f} s, peak RSS {result['peak_rss_mb']:.0f} MiB, "
+               f"threads {result['threads']}")
+    return "\n".join(out)
+
+
+def format_markdown(result: dict) -> str:
+    if "error" in result:
+        return f"## {result['workload']}\n\nFAILED:\n\n```\n{result['error']}\n```\n"
+    rows, notes = case_rows(result)
+    out = [f"## {result['workload']}: {result['title']}", "", f"Setup: {result['setup']}.", "",
+           markdown_table(HEADER, rows), ""]
+    out += [f"[{i + 1}] {n}  " for i, n in enumerate(notes)]
+    if notes:
+        out.append("")
+    out += [f"- {line.strip()}" if not line.startswith("    ") else f"  - {line.strip()}"
+            for line in info_lines(result)]
+    out += [f"- Note: {n}" for n in result["notes"]]
+    out.append(f"- Wall time of the workload process {result['wall_seconds']:.0f} s (median over "
+               f"rounds), peak RSS {result['peak_rss_mb']:.0f} MiB; the per-row peaks are each "
+               f"phase's own high-water mark (reset before it), inputs included.")
+    return "\n".join(out) + "\n"
+
+
+# ------------------------------------------------------------------------------ rounds
+_MAX_KEYS = ("rel_diff", "peak", "start", "peak_rss_mb")
+
+
+def _merge(values: list, key: str = "") -> Any:
+    first = values[0]
+    if isinstance(first, dict):
+        keys = list(first)
+        return {k: _merge([v[k] for v in values if isinstance(v, dict) and k in v], k)
+                for k in keys}
+    if isinstance(first, list):
+        if key == "runs":
+            return [x for v in values for x in v]
+        if all(isinstance(v, list) and len(v) == len(first) for v in values):
+            return [_merge([v[i] for v in values], key) for i in range(len(first))]
+        return first
+    if isinstance(first, bool):
+        return all(values)
+    if isinstance(first, (int, float)):
+        nums = [v for v in values if isinstance(v, (int, float)) and v is not None]
+        if any(k in key for k in _MAX_KEYS) or key.startswith("max "):
+            return max(nums)
+        if isinstance(first, int) and key not in ("seconds",):
+            return int(statistics.median(nums)) if all(isinstance(v, int) for v in nums) \
+                else statistics.median(nums)
+        return statistics.median(nums)
+    return first
+
+
+def merge_rounds(rounds: list[dict]) -> dict:
+    """One result from the same workload run in several rounds: medians of times and ratios,
+    maxima of differences and memory; each peer keeps its per-round ratios."""
+    ok = [r for r in rounds if "error" not in r]
+    if not ok:
+        return rounds[0]
+    merged = _merge(ok)
+    merged["rounds"] = len(ok)
+    for c, case in enumerate(merged["cases"]):
+        for p, peer in enumerate(case["peers"]):
+            peer["ratio_rounds"] = [r["cases"][c]["peers"][p]["ratio"] for r in ok
+                                    if c < len(r["cases"]) and p < len(r["cases"][c]["peers"])]
+    return merged
+
+
+# ------------------------------------------------------------------------------ targets
+def _verdict(ok: bool | None) -> str:
+    return "n/a" if ok is None else ("met" if ok else "NOT met")
+
+
+def targets(results: dict[str, dict]) -> list[list[str]]:
+    """[target, measured, verdict] for each of the issue's targets present in ``results``."""
+    rows = []
+
+    def m(name):
+        r = results.get(name)
+        return None if r is None or "error" in r else r["metrics"]
+
+    if (w := m("W5")) is not None:
+        rows.append(["W5: >= 1000x TraceEnum (log-likelihood, same model)",
+                     f"{fmt_ratio(w['loglik_ratio'])} (E-step {fmt_ratio(w['estep_ratio'])}), "
+                     f"rel diff {fmt_diff(w['rel_diff'])}",
+                     _verdict(w["loglik_ratio"] >= 1000 and w["rel_diff"] <= 1e-9)])
+    if (w := m("W1")) is not None:
+        rows.append(["W1: >= 5x hmmlearn throughput (E-step)",
+                     f"vs score_samples {fmt_ratio(w['estep_ratio'])}, vs hmmlearn E-step (xi) "
+                     f"{fmt_ratio(w['estep_ratio_xi'])}; EM fit vs hmmlearn-equivalent "
+                     f"{fmt_ratio(w['em_ratio'])} / {fmt_ratio(w['em_ratio_xi'])}",
+                     _verdict(w["estep_ratio"] >= 5)])
+    if (w := m("W4")) is not None:
+        sizes = w["sizes"]
+        rows.append(["W4: >= 5x hmmlearn throughput (forward-backward)",
+                     ", ".join(f"S = {S}: {fmt_ratio(w[f'S{S}_fb_ratio'])}" for S in sizes),
+                     _verdict(all(w[f"S{S}_fb_ratio"] >= 5 for S in sizes))])
+        rows.append(["W4: forward at >= 50% of the matmul roofline",
+                     ", ".join(f"S = {S}: {100 * w[f'S{S}_roofline_fraction']:.0f}%"
+                               for S in sizes),
+                     _verdict(all(w[f"S{S}_roofline_fraction"] >= 0.5 for S in sizes))])
+    if (w := m("W3")) is not None:
+        rows.append([f"W3: sparse one E-step < 5 s (S = {w['S_full']})",
+                     f"{fmt_s(w['full_seconds'])} s (chunked; one call would need "
+                     f"{w['one_call_gib']:.0f} GiB of {w['ram_gib']:.0f} GiB)",
+                     _verdict(w["full_seconds"] < 5)])
+        rows.append([f"W3: at S = {w['S_cmp']} >= 50x hmmlearn (dense)",
+                     f"ours auto {fmt_ratio(w['cmp_ratio_auto'])}, ours dense "
+                     f"{fmt_ratio(w['cmp_ratio_dense'])}",
+                     _verdict(w["cmp_ratio_auto"] >= 50)])
+    if (w := m("W2")) is not None:
+        linear = abs(w["exponent_loglik"] - 1) <= 0.15 and \
+            abs(w["exponent_posterior"] - 1) <= 0.15
+        rows.append(["W2: linear in T", f"exponents: log-lik {w['exponent_loglik']:.2f}, "
+                     f"posterior {w['exponent_posterior']:.2f}", _verdict(linear)])
+        rows.append([f"W2: {w['T_max']} steps < 2 s",
+                     f"log-lik {fmt_s(w['loglik_seconds'])} s, posterior "
+                     f"{fmt_s(w['posterior_seconds'])} s",
+                     _verdict(w["posterior_seconds"] < 2 and w["loglik_seconds"] < 2)])
+    return rows

@@ -71,7 +71,7 @@ _RESERVED = frozenset(("format", "format_version", "model", "action_names", "pri
 
 
 @dataclass
-class FitRecord:
+class FitRecord(EMResult):
     """A fit read back by :func:`load_fit`: the :class:`~inference.EMResult` fields, the
     model's description and the provenance of the fit.
 
@@ -92,18 +92,6 @@ class FitRecord:
         path: the file it was read from.
     """
 
-    policy: Tensor
-    log_likelihood: float
-    log_posterior: float
-    history: list[float]
-    converged: bool
-    n_iter: int
-    initial: Tensor
-    soft_history: list[float] = field(default_factory=list)
-    restarts: list[float] = field(default_factory=list)
-    seed: int | None = None
-    seconds: float = 0.0
-    prior_state: object = None
     model_description: dict = field(default_factory=dict)
     action_names: list[str] | None = None
     prior: dict | None = None

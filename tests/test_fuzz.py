@@ -22,6 +22,7 @@ import math
 import signal
 import threading
 from dataclasses import fields, is_dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -636,6 +637,15 @@ KNOWN = {
         "pgm/chain.py _log_posterior: padded steps are masked by multiplication "
         "(pair.exp() * valid), so an unnormalised log_trans entry > ~709 gives inf * 0 = NaN "
         "transition counts for a trajectory shorter than T (use torch.where)"),
+    "huge_potentials": (lambda: _normalised(pgm.forward_backward(
+        torch.zeros(2, dtype=torch.float64),
+        torch.tensor([[0.0, 0.0], [1e300, 0.0]], dtype=torch.float64),
+        torch.tensor([[[0.0, 0.0], [0.0, 1e300]]], dtype=torch.float64))),
+        "pgm/chain.py _log_posterior: the log-space fallback's marginals exp(la + lb - ll) are "
+        "not renormalised; once |log potentials| exceed float64's resolution of O(1) "
+        "differences they do not sum to one (0.99998 at 1.4e11; [[1, 1], [1, 1]], counts "
+        "summing to 3 instead of 1, and +inf entries at 1e300) instead of a ModelError or "
+        "normalised marginals"),
     "complex_log_obs": (lambda: pgm.forward_backward(_Z2, _Z22, _OBS.to(torch.complex128) + 1j),
                         "pgm/chain.py _as_float: a complex tensor is cast to float64, "
                         "silently dropping the imaginary part"),
@@ -680,7 +690,7 @@ KNOWN = {
     "rowsparse_lists": (lambda: pgm.RowSparse([[0]], [[0.0]]),
                         "pgm/sparse.py RowSparse.__post_init__: AttributeError "
                         "'list' object has no attribute 'dim' for non-tensor arguments"),
-    "gridworld_huge": (lambda: _within(0.2, lambda: GridWorld(10**12, 10**12)),
+    "gridworld_huge": (lambda: _in_small_process("GridWorld(10**12, 10**12)"),
                        "models/environments.py GridWorld: no size limit; the cell list of a "
                        "10**12 x 10**12 grid is built cell by cell (hangs, then runs out of "
                        "memory), e.g. from a corrupt description in a demonstrations file"),
@@ -779,17 +789,34 @@ KNOWN = {
 MESSAGE_MUST_NAME = {"sigma_tiny": "sigma"}
 
 
-def _within(seconds: float, fn):
-    """fn() under an alarm of ``seconds`` (a Hang, not a ModelError, if it runs longer)."""
-    import time
-    t0 = time.perf_counter()
-    try:
-        with time_limit(seconds):
-            return fn()
-    finally:
-        with open("/tmp/diag.txt", "a") as f:
-            import sys
-            f.write(f"elapsed {time.perf_counter() - t0} {sys.exc_info()[0]}\n")
+def _in_small_process(call: str) -> None:
+    """Run ``models.<call>`` in a child limited to 1.2 GiB of address space and 20 s of CPU
+    (an alarm in this process is not safe: gc finalizers can swallow it); raise ModelError if
+    the child got one, else AssertionError with what happened."""
+    import resource
+    import subprocess
+    import sys
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (int(1.2 * 2**30),) * 2)
+        resource.setrlimit(resource.RLIMIT_CPU, (20, 20))
+
+    code = ("from models import *\nfrom pgm.errors import ModelError\ntry:\n"
+            f"    {call}\nexcept ModelError as exc:\n    print('ModelError', exc)\n")
+    root = str(Path(__file__).resolve().parents[1])
+    done = subprocess.run([sys.executable, "-c", code], preexec_fn=limit, capture_output=True,
+                          text=True, timeout=120, cwd=root)
+    if done.stdout.startswith("ModelError"):
+        raise ModelError(done.stdout)
+    raise AssertionError(f"{call}: status {done.returncode}, {done.stderr[-300:]}")
+
+
+def _normalised(post):
+    """The Posterior if its marginals are distributions (finite, summing to one per step)."""
+    g = post.state_marginals
+    if not (torch.isfinite(g).all() and torch.allclose(g.sum(-1), torch.ones(()).double())):
+        raise AssertionError(f"marginals are not distributions: {g}")
+    return post
 
 
 def _finite(x):
@@ -818,7 +845,6 @@ def _encrypted_npz():
 
 def _tmp_csv():
     import tempfile
-    from pathlib import Path
 
     return Path(tempfile.mkdtemp()) / "demos.csv"
 

@@ -47,7 +47,9 @@ def priors_for(env):
 def test_map_em_reaches_the_brute_force_optimum(name, seed):
     env, model, demos = tiny_problem(seed)
     prior = priors_for(env)[name]
-    fit = inference.em(model, demos, prior, n_restarts=8, seed=seed)
+    # MAP-EM is a local search: 16 restarts (kicks of the best policy) reach the MAP on these
+    # instances, 8 miss it under Potts on seed 0 by 0.47 nats
+    fit = inference.em(model, demos, prior, n_restarts=16, seed=seed)
     best = map_value(model, demos, prior)
     assert fit.log_posterior == pytest.approx(best, rel=1e-9, abs=1e-9)
     assert fit.log_posterior == pytest.approx(

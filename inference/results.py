@@ -426,6 +426,8 @@ def load_fit(path: str | os.PathLike) -> FitRecord:
         probs.append(float(p))
 
     model = r.mapping("model")
+    if model is None:
+        raise r.fail("model", "is null, not the model's description")
     for part in ("environment", "observation"):
         if not isinstance(model.get(part), dict) or "kind" not in model[part]:
             raise r.fail("model", f"has no {part!r} description (an object with a 'kind')")

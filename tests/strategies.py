@@ -13,8 +13,9 @@ xfail turns into an error; then delete the kind from :data:`KNOWN_BUGS` so that 
 covers it again.
 
 Sizes stay tiny (S <= 5 states, T <= 5 steps, B <= 3 trajectories) so one example costs
-milliseconds; the magnitudes do not: log potentials range over [-1e300, 1e300] and -inf, and
-one step may span hundreds of orders of magnitude.
+milliseconds; the magnitudes do not: log potentials range over [-1e8, 1e8], -1e300 and -inf,
+so one step may span probabilities from 1 to 10^(-4e7) (and 10^(-4e299)); larger magnitudes,
+up to 1e300, are the known bug kind ``magnitude/huge``.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ FUZZ = settings(max_examples=EXAMPLES, deadline=None, print_blob=True,
 KNOWN_BUGS = frozenset({
     "lengths/str", "lengths/huge", "lengths/none_entry",
     "num_samples/bool", "generator/not_a_generator",
-    "magnitude/overflow", "dtype/complex",
+    "magnitude/overflow", "magnitude/huge", "dtype/complex",
     "p_correct/not_a_number", "sigma/not_a_number", "sigma/tiny", "sigma/huge",
     "recognition/not_a_model",
     "policy/str", "policy/ragged", "policy/huge_int", "policy/complex", "policy/none",
@@ -122,9 +123,11 @@ def kind(group: str, options: dict[str, st.SearchStrategy], *,
 MAGNITUDES = {
     "moderate": st.floats(-20, 5),
     "wide": st.one_of(st.floats(-1e3, 10), st.just(-INF), st.sampled_from([-745.2, -708.4])),
-    "extreme": st.one_of(st.floats(-1e300, 1e300),
+    "extreme": st.one_of(st.floats(-1e8, 1e8),
                          st.sampled_from([0.0, -0.0, 5e-324, -5e-324, -1e-300, -700.0, -745.2,
-                                          -1e5, -1e300, 1e300, 1e5, -INF])),
+                                          -1e5, -1e8, 1e8, 1e5, -1e300, -INF])),
+    # beyond float64's resolution of O(1) differences (|x| > ~1e10): see KNOWN_BUGS
+    "huge": st.one_of(st.floats(-1e300, 1e300), st.sampled_from([1e300, -1e300, 1e15, 1e11])),
     "overflow": st.sampled_from([1.7e308, -1.7e308, 1e308]),  # sums overflow float64
 }
 

@@ -146,7 +146,7 @@ def _magnitude(*xs) -> float:
                                   else x, dtype=np.float64))
         except (TypeError, ValueError, RuntimeError):
             continue
-        a = a[np.isfinite(a)]
+        a = a[np.isfinite(a) & (a < 1e200)]  # -1e300 is as good as -inf: no resolution issue
         if a.size:
             top = max(top, float(a.max()))
     return top
@@ -201,7 +201,13 @@ def test_chain_functions(case, num, gen, impossible):
         return
     B, T, S = post.state_marginals.shape
     lengths = _lengths(case, B, T)
-    check_posterior(post, lengths, _magnitude(*case.args[:3]))
+    magnitude = _magnitude(*case.args[:3])
+    if torch.finfo(post.state_marginals.dtype).eps * magnitude > 1e-3:
+        # potentials beyond the dtype's resolution (float32 and 1e8, float16 and 10): the
+        # known bug of unnormalised log-space marginals, see test_known_bug[huge_potentials]
+        note("known bug/magnitude/huge")
+        return
+    check_posterior(post, lengths, magnitude)
     if case.dense_trans is not None:  # the row-sparse engine agrees with the dense one
         dense = pgm.forward_backward(case.log_init, case.dense_trans, case.log_obs, case.lengths)
         tol = _tol(case.dtype)
@@ -547,6 +553,32 @@ def test_corrupt_fit_files(tmp_path_factory, fit_text, data):
         assert str(path) in str(record)
 
 
+@FUZZ
+@given(data=st.data())
+def test_corrupt_fit_fields(tmp_path_factory, fit_text, data):
+    """Any top-level entry (or one level down) replaced by any JSON value, or deleted."""
+    record = json.loads(fit_text)
+    for _ in range(data.draw(st.integers(1, 3))):
+        key = data.draw(st.sampled_from(sorted(record)))
+        note(f"fit_field/{key}")
+        target, name = record, key
+        if isinstance(record[key], dict) and record[key] and data.draw(st.booleans()):
+            target, name = record[key], data.draw(st.sampled_from(sorted(record[key])))
+        if data.draw(st.booleans()):
+            del target[name]
+        else:
+            target[name] = json.loads(json.dumps(data.draw(st.sampled_from(DESCRIPTION_VALUES))))
+    path = tmp_path_factory.mktemp("fit") / "fit.json"
+    path.write_text(json.dumps(record))
+    ok, loaded = attempt(load_fit, path)
+    if ok:
+        assert loaded.policy.dtype == torch.int64 and loaded.initial.dtype == torch.float64
+        assert_clean(loaded.log_likelihood, "log_likelihood", allow_neginf=True)
+        attempt(loaded.model)
+    else:
+        assert str(path) in str(loaded)
+
+
 DESCRIPTION_VALUES = [None, -1, 0, 1, 2.5, math.nan, math.inf, "x", "", [], [1], [[1, 2]], {},
                       {"kind": "x"}, True, 10**30, [[0.5, 0.5]] * 3]
 #: (last key, replacement) pairs that hit a known bug (see test_known_bug).
@@ -644,8 +676,8 @@ KNOWN = {
         "pgm/chain.py _log_posterior: the log-space fallback's marginals exp(la + lb - ll) are "
         "not renormalised; once |log potentials| exceed float64's resolution of O(1) "
         "differences they do not sum to one (0.99998 at 1.4e11; [[1, 1], [1, 1]], counts "
-        "summing to 3 instead of 1, and +inf entries at 1e300) instead of a ModelError or "
-        "normalised marginals"),
+        "summing to 3 instead of 1, and +inf entries at 1e300; in float32 log_trans = 1e8 "
+        "gives a marginal of 7.9e13) instead of a ModelError or normalised marginals"),
     "complex_log_obs": (lambda: pgm.forward_backward(_Z2, _Z22, _OBS.to(torch.complex128) + 1j),
                         "pgm/chain.py _as_float: a complex tensor is cast to float64, "
                         "silently dropping the imaginary part"),

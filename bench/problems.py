@@ -8,6 +8,7 @@ integer observations, so that hmmlearn's per-step likelihoods are exactly ours.
 
 from __future__ import annotations
 
+import bisect
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -37,7 +38,7 @@ class ChainProblem:
         label: a short description (sizes).
         log_init: (S,) float64.  log_obs: (B, T, S) float64.  lengths: (B,) int64.
         transitions: {variant: () -> log_trans}, built lazily and cached.
-        init: (S,) numpy start probabilities.  emission: (S, Y) numpy table.
+        init: (S,) numpy start probabilities.  emission_table: () -> (S, Y) numpy table.
         observations: (B, T) numpy int64 symbols (every trajectory has length T).
         dense_probs: () -> (S, S) numpy transition matrix, rows summing to 1.
         model, demos, policy: the policy-recognition pieces (grid problems only).
@@ -50,7 +51,7 @@ class ChainProblem:
     lengths: Tensor
     transitions: dict[str, Callable[[], Any]]
     init: np.ndarray
-    emission: np.ndarray
+    emission_table: Callable[[], np.ndarray]
     observations: np.ndarray
     dense_probs: Callable[[], np.ndarray]
     model: Any = None
@@ -58,6 +59,13 @@ class ChainProblem:
     policy: Any = None
     setup: dict[str, float] = field(default_factory=dict)
     _cache: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def emission(self) -> np.ndarray:
+        """(S, Y) emission table (built on first use: a dense (S, S) table for NeighborNoise)."""
+        if "emission" not in self._cache:
+            self._cache["emission"] = self.emission_table()
+        return self._cache["emission"]
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -90,11 +98,49 @@ def renormalised(p: np.ndarray) -> np.ndarray:
     return p / p.sum(-1, keepdims=True)
 
 
+def fast_simulate(model, policy: Tensor, B: int, T: int, seed: int):
+    """B trajectories of T steps from ``model`` under a deterministic ``policy``, drawn with
+    numpy (vectorised over trajectories; ``model.simulate`` costs ~1 ms a step in Python, which
+    dominated a 100000-step workload's setup). Same distribution, other random numbers."""
+    from models.demonstrations import Demonstrations
+
+    rng = np.random.default_rng(seed)
+    index, succ = model.env.successor_table()
+    index = index.numpy()
+    probs = succ.numpy()[policy.numpy(), np.arange(len(index))]  # (S, K): p(index[s, k] | s)
+    cum = np.cumsum(probs, axis=1)
+    cum[:, -1] = 1.0
+    obs_cum = np.cumsum(model.observation.probs.numpy(), axis=1)
+    obs_cum[:, -1] = 1.0
+    states = np.empty((B, T), dtype=np.int64)
+    first = rng.choice(len(index), size=B, p=model.initial.numpy())
+    u = rng.random((B, T))
+    index_rows, cum_rows = index.tolist(), cum.tolist()
+    last = index.shape[1] - 1
+    for b in range(B):  # plain Python with bisect: ~1 us a step
+        s, path, draws = int(first[b]), [], u[b].tolist()
+        for t in range(T):
+            path.append(s)
+            s = index_rows[s][min(bisect.bisect_right(cum_rows[s], draws[t]), last)]
+        states[b] = path
+    v = rng.random((B, T))
+    flat = states.reshape(-1)
+    obs = np.empty(B * T, dtype=np.int64)
+    for start in range(0, B * T, 1 << 16):  # (chunk, S) comparisons stay small
+        part = flat[start:start + (1 << 16)]
+        obs[start:start + len(part)] = (v.reshape(-1)[start:start + len(part), None]
+                                        > obs_cum[part]).sum(1)
+    obs = np.minimum(obs, obs_cum.shape[1] - 1).reshape(B, T)
+    return Demonstrations([torch.from_numpy(o.copy()) for o in obs],
+                          [torch.from_numpy(x.copy()) for x in states])
+
+
 def gridworld(n: int, B: int, T: int, *, seed: int = 0, slip: float = 0.1,
-              p_correct: float = 0.8, evidence: bool = True) -> ChainProblem:
+              p_correct: float = 0.8, evidence: bool = True, fast: bool = False) -> ChainProblem:
     """An n x n GridWorld (slip), NeighborNoise observations, a random deterministic policy and
     B simulated trajectories of T steps. ``evidence=False`` skips the (B, T, S) ``log_obs``
-    (left empty) for problems too large to hold it; the chunked E-step builds it per chunk."""
+    (left empty) for problems too large to hold it; the chunked E-step builds it per chunk.
+    ``fast`` draws the data with :func:`fast_simulate` instead of ``model.simulate``."""
     from models.environments import GridWorld
     from models.observations import NeighborNoise
     from models.recognition import PolicyRecognition
@@ -110,7 +156,8 @@ def gridworld(n: int, B: int, T: int, *, seed: int = 0, slip: float = 0.1,
     S = env.n_states
     policy = torch.randint(0, env.n_actions, (S,), generator=torch.Generator().manual_seed(seed))
     start = time.perf_counter()
-    demos = model.simulate(policy, B, T, seed=seed)
+    demos = fast_simulate(model, policy, B, T, seed) if fast else \
+        model.simulate(policy, B, T, seed=seed)
     setup["simulation"] = time.perf_counter() - start
     start = time.perf_counter()
     log_obs = model.observation_log_likelihood(demos) if evidence else \
@@ -147,7 +194,7 @@ def gridworld(n: int, B: int, T: int, *, seed: int = 0, slip: float = 0.1,
               f"B = {B} x T = {T}",
         log_init=model.initial.log(), log_obs=log_obs, lengths=demos.lengths,
         transitions=transitions, init=model.initial.numpy(),
-        emission=observation.probs.numpy(), observations=observations,
+        emission_table=lambda: observation.probs.numpy(), observations=observations,
         dense_probs=lambda: renormalised(dense_probs_tensor().numpy()),
         model=model, demos=demos, policy=policy, setup=setup)
 
@@ -167,4 +214,4 @@ def random_dense(S: int, B: int, T: int, *, Y: int = 16, seed: int = 0) -> Chain
         label=f"random dense S = {S}, Y = {Y}, B = {B} x T = {T}",
         log_init=torch.from_numpy(np.log(init)), log_obs=log_obs,
         lengths=torch.full((B,), T, dtype=torch.long), transitions=transitions, init=init,
-        emission=emission, observations=observations, dense_probs=lambda: P)
+        emission_table=lambda: emission, observations=observations, dense_probs=lambda: P)

@@ -179,6 +179,10 @@ def merge_rounds(rounds: list[dict]) -> dict:
         return rounds[0]
     merged = _merge(ok)
     merged["rounds"] = len(ok)
+    merged["notes"] = [
+        note if all(i < len(r["notes"]) and r["notes"][i] == note for r in ok)
+        else f"{note} (numbers of round 1 of {len(ok)})"
+        for i, note in enumerate(ok[0]["notes"])]
     for c, case in enumerate(merged["cases"]):
         for p, peer in enumerate(case["peers"]):
             peer["ratio_rounds"] = [r["cases"][c]["peers"][p]["ratio"] for r in ok

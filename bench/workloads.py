@@ -265,7 +265,7 @@ def w1(cfg: Config) -> dict:
 def w2(cfg: Config) -> dict:
     Ts = (1000, 3000, 10000) if cfg.quick else (10000, 30000, 100000)
     T_max = Ts[-1]
-    p = gridworld(10, 1, T_max)
+    p = gridworld(10, 1, T_max, fast=True)
     r = Result("W2", cfg, p.label)
     auto = _kind(p.log_trans("auto"))
     r.info["our transitions (auto)"] = auto
@@ -444,7 +444,7 @@ def w3(cfg: Config) -> dict:
         "dense env (A, S, S) float64 GiB": round(A * S_full**2 * 8 / 2**30, 2),
         "one-call dense E-step needs GiB": round(dense_bytes / 2**30, 1),
         "dense E-step time, extrapolated s": round(t_dense_full, 0),
-        "NeighborNoise setup s (dense (S, S) table)": round(
+        "observation model setup s": round(
             full.setup.get("observation model", float("nan")), 2),
         "setup peak RSS MiB": r.memory["full W3 setup (GridWorld + NeighborNoise + simulate)"][
             "peak"]}

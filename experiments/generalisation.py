@@ -26,6 +26,7 @@ import math
 import multiprocessing as mp
 import os
 import platform
+import shlex
 import signal
 import subprocess
 import sys
@@ -400,6 +401,7 @@ def backfill(args) -> list[dict]:
                 bar.update()
     for line in mismatches:
         print("backfill mismatch:", line)
+    args.n_updated = sum(len(t["priors"]) for t in tasks) - len(mismatches)
     return load_cache(cache, fp)
 
 
@@ -413,7 +415,7 @@ def _write(f, recs: list[dict], records: list[dict]) -> None:
 
 # ------------------------------------------------------------------------------ the report
 METRICS = (("acc_visited", "acc. visited"), ("acc_unvisited", "acc. unvisited"),
-           ("heldout_ll_per_step", "held-out LL / step"), ("total_seconds", "fit s"))
+           ("heldout_ll_per_step", "held-out LL / step"), ("total_seconds", "fit s (median)"))
 
 
 def _value(rec, key) -> float:
@@ -477,12 +479,23 @@ def write_report(args, records: list[dict], seconds: float) -> Path:
     lines = [
         "# Generalisation study",
         "",
-        f"- command: `{args.command}`",
-        f"- date: {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}",
-        f"- machine: {machine()}; {args.workers} worker process(es), one torch thread each",
-        f"- git commit: {git_commit()}",
-        f"- wall time of this invocation: {seconds / 60:.1f} min "
-        f"({len(records)} results in the cache `{args.name}.jsonl`)",
+        f"{len(records)} results (cache `experiments/results/{args.name}.jsonl`), fitted by:",
+        "",
+    ]
+    for run_ in read_log(args) or [{"command": args.command, "started": "unknown",
+                                    "commit": "unknown", "machine": machine(),
+                                    "workers": args.workers, "minutes": math.nan,
+                                    "new_results": len(records), "kind": "fit"}]:
+        what = "results" if run_["kind"] == "fit" else "results updated (shortest-path metric)"
+        lines += [f"- command: `{run_['command']}`",
+                  f"  - date: {run_['started']}; wall time {run_['minutes']} min; "
+                  f"{run_['new_results']} {what}",
+                  f"  - machine: {run_['machine']}; {run_['workers']} worker process(es), one "
+                  f"torch thread each",
+                  f"  - git commit: {run_['commit']}"]
+    lines += [
+        f"- report written {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')} by "
+        f"`{args.command}`",
         "",
         "## Setup",
         "",
@@ -517,12 +530,15 @@ def write_report(args, records: list[dict], seconds: float) -> Path:
         "actions that move one step closer to the goal (the expert picks one of them by a fixed "
         "tie-break order, which no prior can know); held-out log-likelihood per step of "
         f"{SETTINGS['n_test']} fresh trajectories from the true policy; wall time of the whole "
-        "fit (for potts-cv: cross-validation + refit).",
+        "fit (for potts-cv: cross-validation + refit), the median over seeds (the machine was "
+        "shared, and a stalled process would dominate a mean).",
         "- cells: mean ± standard error over seeds; (k) = only k seeds had a value (e.g. no "
         "unvisited state left).",
     ]
-    if args.reduction:
-        lines += ["", f"**Reduction**: {args.reduction}"]
+    reduction = args.reduction or next(
+        (r["reduction"] for r in reversed(read_log(args)) if r.get("reduction")), "")
+    if reduction:
+        lines += ["", f"**Reduction**: {reduction}"]
     for n in args.sizes:
         for kind in args.experts:
             lines += ["", f"## {n}x{n}, {kind} expert", ""]
@@ -541,15 +557,22 @@ def write_report(args, records: list[dict], seconds: float) -> Path:
                         continue
                     cells = [str(N), prior]
                     for key, _ in metrics:
-                        digits = 2 if key == "total_seconds" else 3
-                        cells.append(_cell(*mean_se([_value(r, key) for r in recs]),
-                                           len(recs), digits))
+                        values = [_value(r, key) for r in recs]
+                        if key == "total_seconds":  # robust to a stalled process
+                            cells.append(f"{np.median(values):.2f}")
+                            continue
+                        cells.append(_cell(*mean_se(values), len(recs), 3))
                     cells.append(_notes(recs, prior))
                     lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "## Best prior on unvisited states", "",
-              "The prior with the highest mean accuracy on unvisited states (its margin over "
-              "the runner-up in units of the larger standard error).", ""]
+              "The prior with the highest mean accuracy on unvisited states, and its margin "
+              "over the runner-up: mean ± standard error of the per-seed difference (both fitted "
+              "on the same data).", ""]
     lines += _winners(args, groups)
+    if "goal" in args.experts:
+        lines += ["", "The same for goal experts by shortest-path accuracy on unvisited states "
+                  "(any action that moves one step closer to the goal counts):", ""]
+        lines += _winners(args, groups, "sp_unvisited", ["goal"])
     if errors:
         lines += ["", f"## Failed fits ({len(errors)})", ""]
         for r in errors[:20]:
@@ -572,27 +595,31 @@ def _notes(recs, prior) -> str:
     return ""
 
 
-def _winners(args, groups) -> list[str]:
+def _winners(args, groups, key: str = "acc_unvisited", experts=None) -> list[str]:
+    """Per panel and N: the prior with the best mean ``key``, and its paired margin over the
+    runner-up (mean ± standard error of the per-seed difference, on the same data)."""
+    experts = experts or args.experts
     out = ["| grid | expert | " + " | ".join(f"N={N}" for N in args.all_n_traj) + " |",
            "|---|---|" + "|".join(["---"] * len(args.all_n_traj)) + "|"]
     for n in args.sizes:
-        for kind in args.experts:
+        for kind in experts:
             row = [f"{n}x{n}", kind]
             for N in args.all_n_traj:
                 stats = []
                 for prior in available_priors(kind):
                     recs = [r for r in groups.get((n, kind, N, prior), []) if "error" not in r]
-                    m, se, k = mean_se([_value(r, "acc_unvisited") for r in recs])
+                    by_seed = {r["seed"]: _value(r, key) for r in recs}
+                    m, _, k = mean_se(list(by_seed.values()))
                     if k:
-                        stats.append((m, se, prior))
+                        stats.append((m, prior, by_seed))
                 if len(stats) < 2:
                     row.append("—")
                     continue
-                stats.sort(reverse=True)
-                (m1, s1, p1), (m2, s2, _) = stats[0], stats[1]
-                scale = max(s1, s2)
-                margin = (m1 - m2) / scale if scale > 0 else math.inf
-                row.append(f"{p1} (+{margin:.1f} se)")
+                stats.sort(key=lambda x: -x[0])
+                (_, p1, s1), (_, p2, s2) = stats[0], stats[1]
+                diff = [s1[k] - s2[k] for k in s1 if k in s2]
+                d, se, _ = mean_se(diff)
+                row.append(f"{p1} (+{d:.3f} ± {se:.3f} over {p2})")
             out.append("| " + " | ".join(row) + " |")
     return out
 
@@ -678,7 +705,7 @@ def parse_args(argv=None):
     large = args.n_traj_large or args.n_traj
     args.n_traj_for = lambda n: sorted(large if n >= 20 else args.n_traj)
     args.all_n_traj = sorted(set(args.n_traj) | set(large if max(args.sizes) >= 20 else []))
-    args.command = "python " + " ".join(
+    args.command = "python " + shlex.join(
         [os.path.relpath(sys.argv[0], ROOT) if argv is None else "experiments/generalisation.py"]
         + (sys.argv[1:] if argv is None else list(argv)))
     return args
@@ -688,10 +715,36 @@ def _terminate(signum, frame):
     raise SystemExit(128 + signum)  # unwinds through the pool, which stops its workers
 
 
+def _log_path(args) -> Path:
+    return RESULTS / f"{args.name}.runs.json"
+
+
+def read_log(args) -> list[dict]:
+    """The invocations that fitted the cached results (command, start, commit, time)."""
+    try:
+        return json.loads(_log_path(args).read_text())
+    except (OSError, json.JSONDecodeError):
+        return []
+
+
+def log_invocation(args, started: str, commit: str, seconds: float, n_new: int) -> None:
+    log = read_log(args) if args.resume or args.backfill else []
+    log.append({"command": args.command, "started": started, "commit": commit,
+                "machine": machine(), "workers": args.workers, "minutes": round(seconds / 60, 1),
+                "new_results": n_new, "kind": "backfill" if args.backfill else "fit",
+                "reduction": args.reduction})
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    _log_path(args).write_text(json.dumps(log, indent=1) + "\n")
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     signal.signal(signal.SIGTERM, _terminate)
     start = time.perf_counter()
+    started = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    commit = git_commit()
+    n_before = len(load_cache(RESULTS / f"{args.name}.jsonl", fingerprint(args))) \
+        if args.resume else 0
     if args.report_only:
         records = load_cache(RESULTS / f"{args.name}.jsonl", fingerprint(args))
     elif args.backfill:
@@ -702,6 +755,9 @@ def main(argv=None) -> int:
     records = [r for r in records if (r["size"], r["expert"], r["n_traj"]) in wanted
                and r["seed"] < args.seeds]
     seconds = time.perf_counter() - start
+    if not args.report_only:
+        log_invocation(args, started, commit, seconds,
+                       args.n_updated if args.backfill else len(records) - n_before)
     md = write_report(args, records, seconds)
     png = plot(args, records)
     print(f"{len(records)} results; wrote {os.path.relpath(md, ROOT)} and "

@@ -636,7 +636,9 @@ _MODEL = PolicyRecognition(_GRID, NeighborNoise(_GRID, 0.8))
 _DEMOS = Demonstrations([np.array([0, 1, 2]), np.array([3, 4])])
 
 
-KNOWN = {
+#: Inputs the fuzzer once found to escape (name -> (call, what went wrong)). Each is a
+#: regression test: the call must raise ModelError (or give a finite, normalised result).
+REGRESSIONS = {
     # --- pgm.chain
     "lengths_str": (lambda: pgm.forward_backward(_Z2, _Z22, _OBS, ["3"]),
                     "pgm/chain.py _prepare: torch.as_tensor(lengths) unguarded: ValueError "
@@ -817,6 +819,65 @@ KNOWN = {
 }
 
 
+#: Regressions not fixed yet: strict xfails (delete a name once its cause is fixed).
+OPEN = {
+    "lengths_str",
+    "lengths_huge",
+    "lengths_none",
+    "num_samples_bool",
+    "generator_str",
+    "overflow_pos",
+    "overflow_neg",
+    "padding_overflow",
+    "huge_potentials",
+    "complex_log_obs",
+    "p_correct_str",
+    "p_correct_none",
+    "sigma_str",
+    "sigma_huge",
+    "sigma_tiny",
+    "obs_description_str",
+    "tabular_without_probs",
+    "walls_not_pairs",
+    "successors_str_index",
+    "successors_not_a_pair",
+    "rowsparse_lists",
+    "gridworld_huge",
+    "recognition_obs_str",
+    "policy_str",
+    "policy_ragged",
+    "policy_huge",
+    "policy_complex",
+    "policy_none",
+    "demos_none",
+    "demos_scalar_entry",
+    "demos_meta_list",
+    "demos_meta_deep",
+    "demos_meta_digits",
+    "npz_encrypted",
+    "demos_getitem_str",
+    "demos_visited_small",
+    "potts_beta_str",
+    "potts_beta_none",
+    "potts_neighbors_str",
+    "potts_negative_edge",
+    "potts_beta_huge",
+    "goal_beta_huge",
+    "goal_goals_str",
+    "goal_goals_none",
+    "goal_goals_numpy",
+    "goal_goals_fraction",
+    "goal_beta_str",
+    "goal_gamma_str",
+    "boltzmann_q_huge",
+    "em_seed_str",
+    "em_seed_float",
+    "em_seed_huge",
+    "em_init_str",
+    "em_enum_impossible",
+}
+
+
 #: Bugs whose current ModelError message is misleading: the fixed one must name this.
 MESSAGE_MUST_NAME = {"sigma_tiny": "sigma"}
 
@@ -882,12 +943,13 @@ def _tmp_csv():
 
 
 @pytest.mark.parametrize("name", [
-    pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=reason))
-    for name, (_, reason) in KNOWN.items()])
-def test_known_bug(name):
-    """Each known bug: the call should raise ModelError (or give a finite result); today it
-    raises another exception, returns a non-finite value or accepts the input silently."""
-    fn = KNOWN[name][0]
+    pytest.param(name, marks=[pytest.mark.xfail(strict=True, reason=reason)] if name in OPEN
+                 else []) for name, (_, reason) in REGRESSIONS.items()])
+def test_regression(name):
+    """Each input the fuzzer once broke: the call raises ModelError (naming the cause where
+    MESSAGE_MUST_NAME says so) or gives a finite result; it never raises another exception,
+    returns a non-finite value or accepts invalid input silently."""
+    fn = REGRESSIONS[name][0]
     with contextlib.redirect_stderr(io.StringIO()), time_limit():
         try:
             fn()

@@ -27,11 +27,16 @@ from dataclasses import dataclass, replace
 import torch
 from torch import Tensor
 
+from . import kernels
 from .draws import categorical
 from .errors import ImpossibleData, ModelError
 from .sparse import RowSparse
 
 __all__ = ["Posterior", "forward_backward", "log_likelihood", "viterbi", "sample_paths"]
+
+#: Run the scaled recursions through the compiled loops of :mod:`pgm.kernels` on CPU tensors
+#: (False: the step-by-step torch loops, which serve every other device).
+COMPILED = True
 
 
 @dataclass(frozen=True)
@@ -195,11 +200,18 @@ def _pull(x: Tensor, trans: Tensor | RowSparse) -> Tensor:
     return _propagate(x, trans.transpose(-1, -2))
 
 
-def _forward(chain: _Chain) -> tuple[Tensor, Tensor]:
+def _compiled(chain: _Chain) -> bool:
+    return COMPILED and kernels.usable(chain.emis)
+
+
+def _forward(chain: _Chain, store: bool = True) -> tuple[Tensor | None, Tensor]:
     """Filtered marginals alpha (B, T, S), alpha_t = p(s_t | y_<=t), and scales c (B, T).
 
     alpha_t ∝ (alpha_{t-1} @ P) * e_t, c_t = its normaliser; c_t = 1 past the length.
+    alpha may be ``None`` when not ``store``.
     """
+    if _compiled(chain):
+        return kernels.forward(chain.init, chain.trans, chain.emis, chain.lengths, store)
     B, T, S = chain.shape
     emis, mask = chain.emis, chain.mask
     all_valid = mask.all(0).tolist()
@@ -260,10 +272,15 @@ def _backward(chain: _Chain, scale: Tensor) -> Tensor:
 
 
 def _scaled_posterior(chain: _Chain, alpha: Tensor, scale: Tensor) -> Posterior:
-    beta = _backward(chain, scale)
-    gamma = alpha * beta * chain.mask[..., None]
-    # weights of step t+1 in the pairwise marginals, zero where t+1 is padding
-    w = (chain.emis * beta / scale[..., None] * chain.mask[..., None])[:, 1:]
+    # gamma = alpha beta, and the weights w_t = e_t beta_t / c_t of step t in the pairwise
+    # marginals (zero past the length), so that p(s_t = i, s_t+1 = j) = alpha_t[i] P[i, j] w_t+1[j]
+    if _compiled(chain):
+        gamma, w = kernels.backward(chain.trans, chain.emis, scale, alpha, chain.lengths)
+    else:
+        beta = _backward(chain, scale)
+        gamma = alpha * beta * chain.mask[..., None]
+        w = chain.emis * beta / scale[..., None] * chain.mask[..., None]
+    w = w[:, 1:]
     a = alpha[:, :-1]
     S = chain.shape[2]
     if chain.sparse:
@@ -398,7 +415,7 @@ def log_likelihood(log_init, log_trans, log_obs, lengths=None, *,
     if impossible not in ("raise", "-inf"):
         raise ModelError(f"impossible must be 'raise' or '-inf', got {impossible!r}")
     chain = _prepare(log_init, log_trans, log_obs, lengths)
-    _, scale = _forward(chain)
+    _, scale = _forward(chain, store=False)
     ll = _log_likelihood(chain, scale)
     unsafe = _unsafe(chain, scale)
     if unsafe.any():

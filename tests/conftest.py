@@ -17,3 +17,15 @@ def torch_single_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
+
+
+@pytest.fixture(scope="module", params=["compiled", "torch"])
+def chain_loops(request):
+    """Run a module's tests twice: with pgm.chain's compiled (numba) step loops, which CPU
+    tensors use by default, and with its torch step loops, which every other device uses."""
+    import pgm.chain
+
+    previous = pgm.chain.COMPILED
+    pgm.chain.COMPILED = request.param == "compiled"
+    yield request.param
+    pgm.chain.COMPILED = previous

@@ -23,6 +23,9 @@ try:  # tests/ is a rootdir package in some layouts, a plain directory on sys.pa
 except ImportError:  # pragma: no cover
     from oracles import brute_force_chain, path_log_weight, random_chain, torch_log_forward
 
+#: every test runs with the compiled and with the torch step loops of pgm.chain
+pytestmark = pytest.mark.usefixtures("chain_loops")
+
 F64 = torch.float64
 INF = math.inf
 RTOL = 1e-9

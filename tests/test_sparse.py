@@ -21,6 +21,9 @@ except ImportError:  # pragma: no cover
 
 INF = math.inf
 
+#: every test runs with the compiled and with the torch step loops of pgm.chain
+pytestmark = pytest.mark.usefixtures("chain_loops")
+
 
 def sparse_instance(seed: int):
     rng = np.random.default_rng(seed)

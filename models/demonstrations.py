@@ -12,7 +12,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import operator
 import os
 import tempfile
 import zipfile
@@ -24,6 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from pgm.checks import as_int64, integer
 from pgm.errors import ModelError
 
 __all__ = ["Demonstrations", "atomic_write"]
@@ -49,11 +49,55 @@ def atomic_write(path: str | os.PathLike, write) -> None:
         raise
 
 
+def _parse_meta(text: str, where: str) -> dict:
+    """The metadata dict stored as JSON ``text`` in a file; ModelError naming ``where`` if it is
+    corrupt (bad JSON, nesting too deep, integers of over 4300 digits) or not a JSON object."""
+    try:
+        meta = json.loads(text)
+    except (ValueError, RecursionError) as exc:  # ValueError includes JSONDecodeError
+        raise ModelError(f"{where}: corrupt metadata ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(meta, dict):
+        raise ModelError(f"{where}: corrupt metadata (a JSON {type(meta).__name__}, expected an "
+                         f"object {{...}})")
+    return meta
+
+
+def _symbol(cell: str, value: float, where: str) -> int:
+    """The discrete observation in a CSV ``cell`` (``value``: its float): the int64 it spells,
+    or -1 (missing) for an empty or NaN cell; ModelError naming ``where`` otherwise."""
+    if value != value:
+        return -1
+    try:
+        symbol = int(cell)  # exact, unlike int(value) beyond 2**53
+    except ValueError:  # "3.0", "1e3", "inf", "0.5"
+        symbol = int(value) if value.is_integer() else None
+    if symbol is None or not -(2**63) <= symbol < 2**63:
+        raise ModelError(f"{where}: observation {cell!r} is not an integer symbol in int64 "
+                         f"(0..Y-1, or -1 / empty for missing)")
+    return symbol
+
+
+def _trajectories(seqs, what: str) -> list:
+    """The list of per-trajectory sequences ``seqs`` (ModelError if it is not iterable)."""
+    if isinstance(seqs, Tensor | np.ndarray) and seqs.ndim == 1:
+        seqs = [seqs]
+    try:
+        return list(seqs)
+    except TypeError as exc:
+        raise ModelError(f"{what} must be a sequence with one array per trajectory, got "
+                         f"{type(seqs).__name__}; e.g. [[0, 1, 2], [3, 4]] for two "
+                         f"trajectories") from exc
+
+
 def _as_sequence(x, trajectory: int, what: str) -> Tensor:
     try:
         t = torch.as_tensor(np.asarray(x))
     except (TypeError, ValueError) as exc:
         raise ModelError(f"trajectory {trajectory}: {what} is not a numeric array") from exc
+    if t.dim() == 0:
+        raise ModelError(f"trajectory {trajectory}: {what} is the single number {x!r}, not a "
+                         f"sequence over time steps; pass one sequence per trajectory, e.g. "
+                         f"[[0, 1, 2]] for one trajectory of three steps")
     if t.dtype == torch.bool or t.is_complex():
         raise ModelError(f"trajectory {trajectory}: {what} has dtype {t.dtype}; expected "
                          f"integers or floats")
@@ -75,9 +119,7 @@ class Demonstrations:
 
     def __init__(self, observations: Sequence, states: Sequence | None = None,
                  actions: Sequence | None = None, meta: dict | None = None):
-        if isinstance(observations, (Tensor, np.ndarray)) and observations.ndim == 1:
-            observations = [observations]
-        observations = list(observations)
+        observations = _trajectories(observations, "observations")
         if not observations:
             raise ModelError("Demonstrations need at least one trajectory")
         self.observations = [_as_sequence(y, b, "observations") for b, y in enumerate(observations)]
@@ -97,12 +139,15 @@ class Demonstrations:
                                  f"{tuple(y.shape)}; reshape 1-D values to (T, 1)")
         self.states = self._truth(states, "states")
         self.actions = self._truth(actions, "actions")
+        if meta is not None and not isinstance(meta, dict):
+            raise ModelError(f"meta must be a dict (a JSON object), got {type(meta).__name__}; "
+                             f"e.g. {{'note': ...}}")
         self.meta = dict(meta or {})
 
     def _truth(self, seqs, what: str) -> list[Tensor] | None:
         if seqs is None:
             return None
-        seqs = [_as_sequence(x, b, what) for b, x in enumerate(seqs)]
+        seqs = [_as_sequence(x, b, what) for b, x in enumerate(_trajectories(seqs, what))]
         if len(seqs) != len(self.observations):
             raise ModelError(f"{len(seqs)} {what} sequences for {len(self.observations)} "
                              f"trajectories")
@@ -120,10 +165,16 @@ class Demonstrations:
         """A subset of trajectories (an int, slice or list of ints)."""
         if isinstance(index, slice):
             idx = list(range(len(self))[index])
-        elif hasattr(index, "__index__") and getattr(index, "ndim", 0) == 0:
-            idx = [operator.index(index)]
         else:
-            idx = [operator.index(i) for i in index]
+            scalar = hasattr(index, "__index__") and getattr(index, "ndim", 0) == 0
+            try:
+                items = [index] if scalar else list(index)
+            except TypeError as exc:
+                raise ModelError(f"trajectories are indexed by an int, a slice or a sequence "
+                                 f"of ints, got {index!r:.80}") from exc
+            idx = [integer(i, "a trajectory index", hint="Index by an int, a slice or a "
+                           "sequence of ints (for a boolean mask: np.flatnonzero(mask)).")
+                   for i in items]
         if any(not -len(self) <= i < len(self) for i in idx):
             raise ModelError(f"trajectory index out of range for {len(self)} trajectories: {idx}")
         pick = [self.observations[i] for i in idx]
@@ -148,11 +199,23 @@ class Demonstrations:
                                                padding_value=fill)
 
     def visited(self, n_states: int) -> Tensor:
-        """(S,) bool: states where the true agent took an informative action (t < T - 1)."""
+        """(S,) bool: states where the true agent took an informative action (t < T - 1).
+
+        Raises ModelError naming the trajectory and step of a true state outside
+        ``0..n_states-1``.
+        """
         if self.states is None:
             raise ModelError("these demonstrations carry no true states (only simulated data do)")
+        n_states = integer(n_states, "n_states", 1)
         seen = torch.zeros(n_states, dtype=torch.bool)
-        for s in self.states:
+        for b, s in enumerate(self.states):
+            bad = (s < 0) | (s >= n_states)
+            if bad.any():
+                t = int(bad.nonzero()[0, 0])
+                raise ModelError(f"trajectory {b}, step {t}: true state {int(s[t])} is not a "
+                                 f"state of a model with {n_states} states (0.."
+                                 f"{n_states - 1}); these demonstrations belong to another "
+                                 f"model")
             seen[s[:-1]] = True
         return seen
 
@@ -216,7 +279,7 @@ class Demonstrations:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
         except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error,
-                NotImplementedError) as exc:
+                NotImplementedError, RuntimeError) as exc:  # RuntimeError: "encrypted" entries
             reason = "not a zip archive of arrays" if "pickle" in str(exc) else str(exc)
             raise ModelError(f"{path} is not a readable demonstrations .npz file ({reason})") \
                 from exc
@@ -224,34 +287,34 @@ class Demonstrations:
             if key not in arrays:
                 raise ModelError(f"{path} has no {key!r} array; it was not written by "
                                  f"Demonstrations.save")
-        lengths = arrays["lengths"].astype(np.int64)
-        if (lengths < 1).any() or lengths.sum() != len(arrays["observations"]):
-            raise ModelError(f"{path}: lengths (sum {int(lengths.sum())}) disagree with the "
-                             f"{len(arrays['observations'])} stored observations")
+        for key in ("observations", "states", "actions"):
+            if key in arrays and arrays[key].ndim == 0:
+                raise ModelError(f"{path}: the {key!r} array is a single value, not one entry "
+                                 f"per time step; the file is corrupt")
+        total = len(arrays["observations"])
+        lengths = as_int64(arrays["lengths"], f"{path}: lengths", 1, total,
+                           hint="Each is the number of time steps of one trajectory.").numpy()
+        if lengths.ndim != 1 or lengths.sum() != total:
+            raise ModelError(f"{path}: lengths (shape {lengths.shape}, sum {int(lengths.sum())}) "
+                             f"disagree with the {total} stored observations")
         split = np.cumsum(lengths)[:-1]
 
         def parts(key):
             return None if key not in arrays else np.split(arrays[key], split)
 
-        try:
-            meta = json.loads(str(arrays["meta"])) if "meta" in arrays else {}
-        except json.JSONDecodeError as exc:
-            raise ModelError(f"{path}: corrupt metadata ({exc})") from exc
+        meta = _parse_meta(str(arrays["meta"]), str(path)) if "meta" in arrays else {}
         return cls(parts("observations"), parts("states"), parts("actions"), meta)
 
     @classmethod
     def _load_csv(cls, path: Path) -> Demonstrations:
         try:
-            text = path.read_text(encoding="utf-8")
+            text = path.read_text(encoding="utf-8-sig")  # -sig: a byte order mark is skipped
         except (OSError, UnicodeDecodeError) as exc:
             raise ModelError(f"{path} is not a readable UTF-8 CSV file ({exc})") from exc
         meta = {}
         if text.startswith(_CSV_MAGIC):
             header, _, text = text.partition("\n")
-            try:
-                meta = json.loads(header[len(_CSV_MAGIC):])
-            except json.JSONDecodeError as exc:
-                raise ModelError(f"{path}, line 1: corrupt metadata ({exc})") from exc
+            meta = _parse_meta(header[len(_CSV_MAGIC):], f"{path}, line 1")
         try:
             rows = list(csv.reader(io.StringIO(text)))
         except csv.Error as exc:
@@ -282,12 +345,7 @@ class Demonstrations:
                                  f"expected {len(rec['time'])} (rows must be in time order)")
             rec["time"].append(t)
             if discrete:
-                v = values[0]
-                if v != v:
-                    v = -1.0
-                if v != int(v):
-                    raise ModelError(f"{path}, line {line}: observation {v} is not an integer")
-                rec["y"].append(int(v))
+                rec["y"].append(_symbol(row[value_cols[0]], values[0], f"{path}, line {line}"))
             else:
                 rec["y"].append(values)
             for c, v in extra.items():

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from pgm.checks import ROW_SUM_TOL, as_float64, probability_table
+from pgm.checks import ROW_SUM_TOL, as_float64, as_int64, probability_table
 from pgm.errors import ModelError
 
 __all__ = [
@@ -67,11 +67,12 @@ def _norm_edges(neighbors: Any, n_states: int) -> torch.Tensor:
             "pair of state indices per undirected edge."
         )
     if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.bool_)):
-        if not np.issubdtype(arr.dtype, np.floating) or not np.all(arr == np.round(arr)):
+        if not np.issubdtype(arr.dtype, np.floating) or not np.all(np.isfinite(arr)) or \
+                not np.all(arr == np.round(arr)):
             raise ModelError(
-                f"neighbors must hold integer state indices, got dtype {arr.dtype}; pass ints."
+                f"neighbors must hold integer state indices (finite whole numbers), got dtype "
+                f"{arr.dtype}; pass ints."
             )
-    arr = arr.astype(np.int64)
     bad = np.nonzero((arr < 0) | (arr >= n_states))
     if bad[0].size:
         e, k = int(bad[0][0]), int(bad[1][0])
@@ -79,6 +80,7 @@ def _norm_edges(neighbors: Any, n_states: int) -> torch.Tensor:
             f"neighbors[{e}] = {arr[e].tolist()} refers to state {int(arr[e, k])}, outside "
             f"0..{n_states - 1}; edges must join existing states."
         )
+    arr = arr.astype(np.int64)
     loops = np.nonzero(arr[:, 0] == arr[:, 1])[0]
     if loops.size:
         e = int(loops[0])
@@ -142,13 +144,19 @@ def _successor_form(T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return index, T.gather(2, index.expand(A, S, K))
 
 
-def _check_successors(index: Any, probs: Any) -> tuple[torch.Tensor, torch.Tensor]:
-    """Validate a successor table: index (S, K) ints in 0..S-1, probs (A, S, K) rows sum to 1."""
-    index = torch.as_tensor(index)
-    if index.dim() != 2 or index.numel() == 0 or index.is_floating_point() or \
-            index.dtype == torch.bool:
+def _check_successors(successors: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """Validate a successor table ``(index, probs)``: index (S, K) ints in 0..S-1, probs
+    (A, S, K) rows sum to 1."""
+    if not isinstance(successors, (tuple, list)) or len(successors) != 2:
+        raise ModelError(f"successors must be an (index, probs) pair: index (S, K) successor "
+                         f"states of each state and probs (A, S, K) with probs[a, s, k] = "
+                         f"p(index[s, k] | s, a); got {successors!r:.80}")
+    index, probs = successors
+    index = as_int64(index, "successor index", axes=("state", "slot"),
+                     hint="Pass a rectangular (S, K) array of successor states.")
+    if index.dim() != 2 or index.numel() == 0:
         raise ModelError(f"successor index must be a non-empty (S, K) integer array, got shape "
-                         f"{tuple(index.shape)} and dtype {index.dtype}")
+                         f"{tuple(index.shape)}")
     S, K = index.shape
     bad = (index < 0) | (index >= S)
     if bad.any():
@@ -160,7 +168,7 @@ def _check_successors(index: Any, probs: Any) -> tuple[torch.Tensor, torch.Tenso
     if probs.shape[1:] != (S, K):
         raise ModelError(f"successor probs must have shape (A, S, K) = (A, {S}, {K}), got "
                          f"{tuple(probs.shape)}")
-    return index.long(), probs
+    return index, probs
 
 
 # --------------------------------------------------------------------------------------------
@@ -205,7 +213,7 @@ class Environment:
             raise ModelError("give either transitions (A, S, S) or successors=(index (S, K), "
                              "probs (A, S, K)), not both or neither")
         if transitions is None:
-            self._succ_index, self._succ_probs = _check_successors(*successors)
+            self._succ_index, self._succ_probs = _check_successors(successors)
             self._dense: torch.Tensor | None = None
         else:
             self._dense = _check_dense(transitions)
@@ -238,7 +246,12 @@ class Environment:
                     "action_names must be a list of strings, got a single string; e.g. "
                     '["up", "down"].'
                 )
-            names = list(action_names)
+            try:
+                names = list(action_names)
+            except TypeError as exc:
+                raise ModelError(
+                    f"action_names must be a list of {A} strings, got {action_names!r:.80}."
+                ) from exc
             if len(names) != A:
                 raise ModelError(
                     f"action_names has {len(names)} entries but transitions has {A} actions; "
@@ -372,6 +385,11 @@ _MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1), (0, 0))  # up, down, left, right, st
 _MOVE_NAMES = ("up", "down", "left", "right", "stay")
 
 
+#: Most cells (height * width, walls included) of a :class:`GridWorld`: building one takes
+#: about 25 s and 1 GiB per million cells (the tables are made cell by cell in Python).
+GRID_MAX_CELLS = 10**6
+
+
 def _pos_int(x: Any, what: str) -> int:
     if isinstance(x, bool):
         raise ModelError(f"{what} must be a positive int, got {x!r}.")
@@ -397,7 +415,8 @@ class GridWorld(Environment):
 
     Args:
         height: number of rows (positive int).
-        width: number of columns (positive int).
+        width: number of columns (positive int); ``height * width`` is at most
+            ``GRID_MAX_CELLS``.
         walls: iterable of ``(row, col)`` cells that are walls (not states).
         slip: probability in ``[0, 1)`` that a uniformly random other action executes.
         stay: whether to add a fifth action "stay".
@@ -420,6 +439,12 @@ class GridWorld(Environment):
     ) -> None:
         H = _pos_int(height, "height")
         W = _pos_int(width, "width")
+        if H * W > GRID_MAX_CELLS:
+            raise ModelError(
+                f"a {H}x{W} grid has {H * W} cells, more than GRID_MAX_CELLS = "
+                f"{GRID_MAX_CELLS}; use a smaller height or width (or build an Environment "
+                "from a successor table)."
+            )
         if not isinstance(slip, numbers.Real) or isinstance(slip, bool):
             raise ModelError(f"slip must be a real number in [0, 1), got {slip!r}.")
         slip = float(slip)
@@ -785,7 +810,7 @@ def environment_from_description(d: dict[str, Any]) -> Environment:
         return GridWorld(
             need("height"),
             need("width"),
-            walls=[tuple(w) for w in d.get("walls", ())],
+            walls=d.get("walls", ()),
             slip=d.get("slip", 0.0),
             stay=d.get("stay", False),
         )

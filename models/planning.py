@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from pgm.checks import as_float64
+from pgm.checks import as_float64, integer, real_number
 from pgm.errors import ModelError
 
 from .environments import Environment
@@ -18,13 +18,14 @@ __all__ = ["value_iteration", "goal_reward"]
 
 
 def goal_reward(env: Environment, goal: int, step_cost: float = 1.0) -> tuple[Tensor, Tensor]:
-    """Reward (S, A) of ``-step_cost`` per move and the (S,) terminal mask of reaching ``goal``."""
-    if not isinstance(goal, int) or not 0 <= goal < env.n_states:
-        raise ModelError(f"goal must be a state index in 0..{env.n_states - 1}, got {goal!r}")
-    reward = torch.full((env.n_states, env.n_actions), -float(step_cost), dtype=torch.float64)
+    """Reward (S, A) of ``-step_cost`` per move and the (S,) terminal mask of reaching ``goal``
+    (a state index: a Python, numpy or 0-d tensor integer; not a bool or a float)."""
+    index = integer(goal, "goal", 0, env.n_states - 1, hint="It is a state index.")
+    step_cost = real_number(step_cost, "step_cost", hint="It is the cost of one move.")
+    reward = torch.full((env.n_states, env.n_actions), -step_cost, dtype=torch.float64)
     terminal = torch.zeros(env.n_states, dtype=torch.bool)
-    terminal[goal] = True
-    reward[goal] = 0.0
+    terminal[index] = True
+    reward[index] = 0.0
     return reward, terminal
 
 
@@ -48,8 +49,8 @@ def value_iteration(env: Environment, reward, *, terminal=None, gamma: float = 0
     if reward.shape != (S, A) or not torch.isfinite(reward).all():
         raise ModelError(f"reward must be a finite (S, A) = ({S}, {A}) or (S,) table, got "
                          f"shape {tuple(reward.shape)}")
-    if not 0 < gamma <= 1:
-        raise ModelError(f"gamma must lie in (0, 1], got {gamma}")
+    gamma = real_number(gamma, "gamma", 0, 1, open_low=True,
+                        hint="It is the discount of the planning problem, e.g. 0.95.")
     go_on = torch.ones(S, 1, dtype=torch.float64)
     if terminal is not None:
         go_on = (~torch.as_tensor(terminal, dtype=torch.bool)).double()[:, None]

@@ -15,9 +15,22 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from .checks import as_float64, as_int64
 from .errors import ModelError
 
 __all__ = ["RowSparse"]
+
+
+def _wide(dtype: torch.dtype) -> torch.dtype:
+    """The dtype the CSR products run in: float32 for float16 and bfloat16, which torch's
+    sparse CPU kernels lack (results are cast back)."""
+    return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
+
+
+def _times(csr: Tensor, x: Tensor) -> Tensor:
+    """``(csr @ x.T).T`` for a CSR matrix and (B, S) rows, in ``x``'s dtype."""
+    dtype = _wide(x.dtype)
+    return (csr.to(dtype) @ x.T.to(dtype)).T.to(x.dtype)
 
 
 @dataclass(frozen=True)
@@ -27,20 +40,27 @@ class RowSparse:
     Attributes:
         index: (S, K) int64 column of each stored entry; a column may repeat within a row
             only in empty slots (value 0, or -inf for log potentials).
-        values: (S, K) float entries (probabilities, counts, or log potentials with -inf for
+        values: (S, K) real entries (probabilities, counts, or log potentials with -inf for
             empty slots).
+
+    Array-likes (nested lists, numpy arrays) are converted: the index to int64, the values to
+    float64; an integer tensor index becomes int64.
     """
 
     index: Tensor
     values: Tensor
 
     def __post_init__(self):
-        index, values = self.index, self.values
+        index = as_int64(self.index, "RowSparse index", axes=("row", "slot"))
+        values = self.values if isinstance(self.values, Tensor) else \
+            as_float64(self.values, "RowSparse values")
+        if values.is_complex():
+            raise ModelError(f"RowSparse values must be real, got a {values.dtype} tensor")
+        object.__setattr__(self, "index", index)  # frozen dataclass: set the converted fields
+        object.__setattr__(self, "values", values)
         if index.dim() != 2 or index.shape != values.shape or index.shape[0] == 0:
             raise ModelError(f"RowSparse needs (S, K) index and values of one shape, got "
                              f"{tuple(index.shape)} and {tuple(values.shape)}")
-        if index.is_floating_point() or index.dtype == torch.bool:
-            raise ModelError(f"RowSparse index must be integers, got {index.dtype}")
         if ((index < 0) | (index >= index.shape[0])).any():
             i = int(((index < 0) | (index >= index.shape[0])).nonzero()[0, 0])
             raise ModelError(f"RowSparse row {i} refers to a column outside 0..{len(index) - 1}: "
@@ -141,17 +161,18 @@ class RowSparse:
         The product ``a^T w`` sampled on the pattern (``torch.sparse.sampled_addmm``): the
         pairwise statistics of forward-backward in O(N S K).
         """
-        sampled = torch.sparse.sampled_addmm(self._csr_rows.to(a.dtype), a.T.contiguous(), w,
-                                             beta=0.0)
-        return sampled.values()[self._slot_positions]
+        dtype = _wide(a.dtype)
+        sampled = torch.sparse.sampled_addmm(self._csr_rows.to(dtype), a.T.contiguous().to(dtype),
+                                             w.to(dtype), beta=0.0)
+        return sampled.values()[self._slot_positions].to(a.dtype)
 
     def left(self, x: Tensor) -> Tensor:
         """(B, S) row vectors times the matrix: ``x @ M`` (a CSR product, O(B S K))."""
-        return (self._csr_columns @ x.T).T
+        return _times(self._csr_columns, x)
 
     def right(self, x: Tensor) -> Tensor:
         """The matrix times (B, S) column vectors: ``(M @ x.T).T``."""
-        return (self._csr_rows @ x.T).T
+        return _times(self._csr_rows, x)
 
     def log_left(self, x: Tensor) -> Tensor:
         """``log(exp(x) @ exp(M))`` for log potentials: (B, S) -> (B, S), exact in log space."""

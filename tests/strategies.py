@@ -6,16 +6,17 @@ of each kind it tried (:func:`hypothesis.event`, shown by ``--hypothesis-show-st
 Kinds cover valid inputs too: the property under test (:mod:`tests.test_fuzz`) is that every
 call either succeeds with a sane result or raises :class:`pgm.ModelError`.
 
-Kinds listed in :data:`KNOWN_BUGS` currently crash with another exception (or are silently
-accepted); they are left out of the generated inputs so that the property tests pass, and
-each has a strict-xfail reproduction in ``tests/test_fuzz.py``. When the library is fixed the
-xfail turns into an error; then delete the kind from :data:`KNOWN_BUGS` so that fuzzing
-covers it again.
+Kinds listed in :data:`KNOWN_BUGS` (empty today) crash with another exception (or are
+silently accepted); they are left out of the generated inputs so that the property tests
+pass, and each has a strict-xfail reproduction in ``tests/test_fuzz.py``. When the library is
+fixed the xfail turns into an error; then delete the kind from :data:`KNOWN_BUGS` so that
+fuzzing covers it again.
 
 Sizes stay tiny (S <= 5 states, T <= 5 steps, B <= 3 trajectories) so one example costs
 milliseconds; the magnitudes do not: log potentials range over [-1e8, 1e8], -1e300 and -inf,
-so one step may span probabilities from 1 to 10^(-4e7) (and 10^(-4e299)); larger magnitudes,
-up to 1e300, are the known bug kind ``magnitude/huge``.
+so one step may span probabilities from 1 to 10^(-4e7) (and 10^(-4e299)); the kinds
+``magnitude/huge`` (up to 1e300) and ``magnitude/overflow`` (1e308) go beyond float64's
+resolution and range.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
 __all__ = ["EXAMPLES", "FUZZ", "KNOWN_BUGS", "Case", "categorical_case", "chain_case",
-           "chain_known_bug", "demonstrations_case", "em_kwargs_case", "environment_case",
+           "demonstrations_case", "em_kwargs_case", "environment_case",
            "goal_directed_case", "gridworld_case", "kind", "magnitude", "observation_case",
            "policy_case", "potts_case", "recognition_case", "successor_case"]
 
@@ -44,44 +45,10 @@ FUZZ = settings(max_examples=EXAMPLES, deadline=None, print_blob=True,
                                        HealthCheck.filter_too_much,
                                        HealthCheck.function_scoped_fixture])
 
-#: Input kinds that currently crash (or pass silently); see the xfail tests in test_fuzz.py.
-KNOWN_BUGS = frozenset({
-    "lengths/str", "lengths/huge", "lengths/none_entry",
-    "num_samples/bool", "generator/not_a_generator",
-    "magnitude/overflow", "magnitude/huge", "dtype/complex",
-    "p_correct/not_a_number", "sigma/not_a_number", "sigma/tiny", "sigma/huge",
-    "recognition/not_a_model",
-    "policy/str", "policy/ragged", "policy/huge_int", "policy/complex", "policy/none",
-    "observations/not_iterable", "observations/scalar_entry", "meta/not_a_dict",
-    "beta/not_a_number", "potts_neighbors/str", "potts_neighbors/negative", "beta/huge",
-    "goals/str", "goals/none", "goals/numpy_int", "goals/fraction", "gamma/not_a_number",
-    "seed/not_an_int",
-    "successors/one_part", "successors/not_a_pair", "successors/str_index",
-    "successors/ragged_index",
-    "engine/enum_impossible", "chain/padding_overflow",
-})
+#: Input kinds that currently crash (or pass silently), left out of the drawn inputs while
+#: their strict-xfail reproduction in test_fuzz.py (OPEN) waits for a fix. Empty: all fixed.
+KNOWN_BUGS: frozenset[str] = frozenset()
 
-
-def chain_known_bug(case) -> str | None:
-    """The known-bug kind a drawn chain case hits, if any (the test then skips its checks).
-
-    ``chain/padding_overflow``: in the log-space fallback, padded steps' pairwise terms are
-    masked by multiplication (``pair.exp() * valid``), so a log_trans entry above ~709 gives
-    inf * 0 = NaN transition counts for trajectories shorter than T.
-    """
-    if "chain/padding_overflow" not in KNOWN_BUGS or case.lengths is None:
-        return None
-    try:
-        lengths = np.asarray(torch.as_tensor(case.lengths).long()).reshape(-1)
-        T = np.shape(case.log_obs)[1]
-        lt = case.dense_trans if case.dense_trans is not None else case.log_trans
-        lt = np.asarray(torch.as_tensor(lt).double() if isinstance(lt, torch.Tensor) else lt,
-                        dtype=np.float64)
-    except (TypeError, ValueError, RuntimeError, IndexError, AttributeError):
-        return None
-    if lengths.size and lengths.min() < T and np.nanmax(np.where(np.isfinite(lt), lt, 0)) > 700:
-        return "chain/padding_overflow"
-    return None
 
 INF = math.inf
 
@@ -126,7 +93,8 @@ MAGNITUDES = {
     "extreme": st.one_of(st.floats(-1e8, 1e8),
                          st.sampled_from([0.0, -0.0, 5e-324, -5e-324, -1e-300, -700.0, -745.2,
                                           -1e5, -1e8, 1e8, 1e5, -1e300, -INF])),
-    # beyond float64's resolution of O(1) differences (|x| > ~1e10): see KNOWN_BUGS
+    # beyond float64's resolution of O(1) differences (|x| > ~1e10): results are still
+    # distributions, accurate to about eps |x| T nats
     "huge": st.one_of(st.floats(-1e300, 1e300), st.sampled_from([1e300, -1e300, 1e15, 1e11])),
     "overflow": st.sampled_from([1.7e308, -1.7e308, 1e308]),  # sums overflow float64
 }

@@ -209,13 +209,6 @@ def test_success_exits_0(tmp_path, capsys):
 
 
 # ----------------------------------------------------------------------------- known bugs
-META_BUG = ("library bug: Demonstrations.load lets json.loads' RecursionError / ValueError "
-            "(deeply nested or 5000-digit metadata) and dict(meta)'s TypeError (metadata that "
-            "is not a JSON object) escape instead of a ModelError, so `pgm fit` shows a "
-            "traceback")
-
-
-@pytest.mark.xfail(strict=True, reason=META_BUG)
 @pytest.mark.parametrize("header", ["[" * 100_000, "1" * 5000, "[1, 2]"])
 def test_corrupt_csv_metadata_is_a_one_line_error(tmp_path, capsys, header):
     bad = tmp_path / "demos.csv"
@@ -223,9 +216,6 @@ def test_corrupt_csv_metadata_is_a_one_line_error(tmp_path, capsys, header):
     one_error_line(*run(capsys, "fit", str(bad)), "demos.csv")
 
 
-@pytest.mark.xfail(strict=True, reason="library bug: observation_from_description calls "
-                   ".get on a non-dict description (AttributeError) and NeighborNoise does "
-                   "float(p_correct) unguarded (ValueError), so `pgm fit` shows a traceback")
 @pytest.mark.parametrize("observation", ["exact", {"kind": "neighbor_noise", "p_correct": "x"}])
 def test_corrupt_model_description_is_a_one_line_error(tmp_path, capsys, data_file,
                                                        observation):

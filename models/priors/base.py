@@ -7,7 +7,22 @@ from abc import ABC, abstractmethod
 import torch
 from torch import Tensor
 
-__all__ = ["Prior", "argmax_keep"]
+from pgm.errors import ModelError
+
+__all__ = ["MAX_LOG_PROB", "Prior", "argmax_keep", "check_log_prob_bound"]
+
+#: The largest ``|log p(pi)|`` a prior may assign: priors reject parameters (a huge ``beta``)
+#: that could take it further, where float64 sums of log-probabilities overflow to inf.
+MAX_LOG_PROB = 1e300
+
+
+def check_log_prob_bound(bound: float, what: str, fix: str) -> None:
+    """ModelError unless ``bound``, a bound on ``|log p(pi)|`` computed as ``what`` from a
+    prior's parameters, is at most :data:`MAX_LOG_PROB` (a NaN bound, e.g. ``0 * inf``, fails).
+    ``fix`` says how to fix it."""
+    if not bound <= MAX_LOG_PROB:
+        raise ModelError(f"{what} = {bound:g} exceeds {MAX_LOG_PROB:g}, beyond which log p(pi) "
+                         f"overflows float64; {fix}")
 
 
 def argmax_keep(scores: Tensor, current: Tensor | None, rtol: float = 1e-9) -> Tensor:

@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-import math
+from collections.abc import Iterable
 
 import torch
 from torch import Tensor
 
-from pgm.checks import as_float64, probability_table
+from pgm.checks import as_float64, integer, probability_table, real_number
 from pgm.errors import ModelError
 
 from ..planning import goal_reward, value_iteration
-from .base import Prior, argmax_keep
+from .base import Prior, argmax_keep, check_log_prob_bound
 
 __all__ = ["Boltzmann", "GoalDirected"]
 
@@ -28,7 +28,9 @@ class Boltzmann(Prior):
 
     Args:
         q_values: (S, A) or (G, S, A) action values.
-        beta: inverse temperature (0 = uniform, large = the greedy policy).
+        beta: inverse temperature (0 = uniform, large = the greedy policy); ``beta`` times the
+            spread ``sum_s (max_a q[g, s] - min_a q[g, s])`` may not exceed
+            :data:`~models.priors.base.MAX_LOG_PROB`, so that every ``log p(pi)`` is finite.
         weights: (G,) prior probabilities of the hypotheses; default uniform.
     """
 
@@ -39,18 +41,23 @@ class Boltzmann(Prior):
         if q.dim() != 3 or not torch.isfinite(q).all():
             raise ModelError(f"q_values must be a finite (S, A) or (G, S, A) table, got shape "
                              f"{tuple(q.shape)}")
-        if not (math.isfinite(beta) and beta >= 0):
-            raise ModelError(f"beta must be a finite number >= 0, got {beta}")
+        beta = real_number(beta, "beta", 0, hint="It is the inverse temperature: 0 = uniform, "
+                           "large = the greedy policy.")
+        spread = float((q.amax(-1) - q.amin(-1)).sum(-1).max())
+        check_log_prob_bound(beta * spread, f"beta * sum_s (max_a q - min_a q) = {beta:g} * "
+                             f"{spread:g}", "use a smaller beta or rescale q_values")
         G = q.shape[0]
         if weights is None:
             weights = torch.full((G,), 1.0 / G, dtype=torch.float64)
         weights = probability_table(weights, "weights", ("hypothesis",))
         if weights.shape != (G,):
             raise ModelError(f"weights must have shape ({G},), got {tuple(weights.shape)}")
-        self.beta = float(beta)
+        self.beta = beta
         self.q_values = q
         self.log_weights = weights.log()
-        self.log_tables = torch.log_softmax(self.beta * q, dim=-1)  # (G, S, A)
+        # shifted so that the best action scores 0: beta * q itself may overflow
+        shifted = self.beta * (q - q.amax(-1, keepdim=True))
+        self.log_tables = torch.log_softmax(shifted, dim=-1)  # (G, S, A)
 
     def _check(self, n_states: int, n_actions: int) -> None:
         if self.log_tables.shape[1:] != (n_states, n_actions):
@@ -108,14 +115,21 @@ class GoalDirected(Boltzmann):
 
     Args:
         env: the environment.
-        goals: a goal state or a sequence of candidate goal states.
+        goals: a goal state or a sequence of candidate goal states (integers: Python, numpy
+            or tensor ints; not floats).
         beta: inverse temperature (how rational the agent is).
         goal_probs: (G,) prior over the candidate goals; default uniform.
         gamma: discount of the planning problem.
     """
 
     def __init__(self, env, goals, beta: float = 1.0, goal_probs=None, gamma: float = 0.95):
-        goals = [goals] if isinstance(goals, int) else [int(g) for g in goals]
+        scalar = hasattr(goals, "__index__") and getattr(goals, "ndim", 0) == 0
+        if not scalar and (isinstance(goals, str | bytes) or not isinstance(goals, Iterable)):
+            raise ModelError(f"goals must be a state index or a sequence of state indices, got "
+                             f"{goals!r:.80}")
+        goals = [integer(g, "goals" if scalar else f"goals[{k}]", 0, env.n_states - 1,
+                         hint="Goals are state indices.")
+                 for k, g in enumerate([goals] if scalar else goals)]
         if not goals:
             raise ModelError("GoalDirected needs at least one candidate goal state")
         q_values = []

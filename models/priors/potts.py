@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor
 
@@ -12,6 +10,7 @@ from pgm.checks import as_float64
 from pgm.errors import ModelError
 
 from .base import Prior
+from .regions import _potts_graph
 
 __all__ = ["Potts"]
 
@@ -27,32 +26,19 @@ class Potts(Prior):
     worse than it), ``"bp"`` (loopy max-product) or ``"icm"``.
 
     Args:
-        neighbors: (E, 2) int edges between states.
-        beta: coupling strength >= 0 (0 = Uniform).
+        neighbors: (E, 2) int edges between two different states (indices >= 0).
+        beta: coupling strength >= 0 (0 = Uniform); ``beta * sum(weights)``, the largest
+            ``log p(pi)``, may not exceed :data:`~models.priors.base.MAX_LOG_PROB`.
         weights: (E,) non-negative edge weights; default 1.
         solver: "expansion", "bp" or "icm".
     """
 
     def __init__(self, neighbors, beta: float, weights=None, solver: str = "expansion"):
-        edges = torch.as_tensor(neighbors)
-        if edges.numel() == 0:
-            edges = torch.zeros((0, 2), dtype=torch.long)
-        if edges.dim() != 2 or edges.shape[1] != 2 or edges.is_floating_point():
-            raise ModelError(f"neighbors must be an (E, 2) integer edge list, got shape "
-                             f"{tuple(edges.shape)} and dtype {edges.dtype}")
-        if weights is None:
-            weights = torch.ones(len(edges), dtype=torch.float64)
-        weights = as_float64(weights, "weights")
-        if weights.shape != (len(edges),) or not torch.isfinite(weights).all() or \
-                (weights < 0).any():
-            raise ModelError(f"weights must be {len(edges)} finite non-negative numbers, one per "
-                             f"edge")
-        if not (math.isfinite(beta) and beta >= 0):
-            raise ModelError(f"beta must be a finite number >= 0, got {beta}")
+        edges, weights, beta = _potts_graph(neighbors, weights, beta)
         if solver not in mrf.METHODS:
             raise ModelError(f"unknown Potts solver {solver!r}; choose one of {mrf.METHODS}")
-        self.edges, self.weights, self.beta, self.solver = edges.long(), weights, float(beta), \
-            solver
+        self.edges, self.weights = torch.as_tensor(edges), torch.as_tensor(weights)
+        self.beta, self.solver = beta, solver
 
     @classmethod
     def from_coords(cls, coords, beta: float, *, length_scale: float = 1.0,

@@ -8,7 +8,6 @@ MAP-EM (the prior's latent-state protocol of :class:`~models.priors.base.Prior`)
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,10 +18,10 @@ from scipy.special import gammaln
 from torch import Tensor
 
 import pgm.mrf as mrf
-from pgm.checks import as_float64
+from pgm.checks import as_float64, real_number
 from pgm.errors import ModelError
 
-from .base import Prior
+from .base import Prior, check_log_prob_bound
 
 __all__ = ["RegionState", "Regions", "RegionsCRP"]
 
@@ -77,7 +76,10 @@ def _edge_list(neighbors, weights) -> tuple[np.ndarray, np.ndarray]:
                              f"{neighbors.dtype}")
         edges = neighbors.detach().cpu().numpy()
     else:
-        edges = np.asarray(neighbors)
+        try:
+            edges = np.asarray(neighbors)
+        except (TypeError, ValueError) as exc:  # ragged nested lists
+            raise ModelError(f"neighbors must be an (E, 2) integer edge list ({exc})") from exc
     if edges.size == 0:
         edges = np.zeros((0, 2), dtype=np.int64)
     if edges.ndim != 2 or edges.shape[1] != 2 or not np.issubdtype(edges.dtype, np.integer):
@@ -101,6 +103,18 @@ def _edge_list(neighbors, weights) -> tuple[np.ndarray, np.ndarray]:
         raise ModelError(f"weights must be {len(edges)} finite non-negative numbers, one per "
                          f"edge, got shape {w.shape}")
     return edges, w
+
+
+def _potts_graph(neighbors, weights, beta) -> tuple[np.ndarray, np.ndarray, float]:
+    """Validated edges and weights (as :func:`_edge_list`) and the Potts coupling ``beta >= 0``
+    as a float, with ``beta * sum(weights)``, the largest Potts ``log p``, within
+    :data:`~models.priors.base.MAX_LOG_PROB`."""
+    edges, w = _edge_list(neighbors, weights)
+    beta = real_number(beta, "beta", 0, hint="It is the Potts coupling strength (0: none).")
+    total = float(torch.as_tensor(w).sum())  # torch sums overflow to inf without a warning
+    check_log_prob_bound(beta * total, f"beta * sum(weights) = {beta:g} * {total:g}",
+                         "use a smaller beta or smaller weights")
+    return edges, w, beta
 
 
 def _coord_graph(coords, length_scale: float, radius: float):
@@ -133,11 +147,6 @@ def _argmax_keep(scores: np.ndarray, current: np.ndarray | None) -> np.ndarray:
         return best
     keep = tied[np.arange(len(scores)), current]
     return np.where(keep, current, best)
-
-
-def _is_real(x) -> bool:
-    """A real number (Python or numpy), not a bool."""
-    return isinstance(x, numbers.Real) and not isinstance(x, bool | np.bool_)
 
 
 def _beats(new: float, old: float) -> bool:
@@ -243,7 +252,8 @@ class Regions(Prior):
     Args:
         neighbors: (E, 2) int edges between states (e.g. ``env.neighbors``).
         n_regions: K >= 1, the number of regions (some may stay empty).
-        beta: Potts coupling >= 0 of the region labels (large: contiguous regions).
+        beta: Potts coupling >= 0 of the region labels (large: contiguous regions), with
+            ``beta * sum(weights)`` at most :data:`~models.priors.base.MAX_LOG_PROB`.
         epsilon: exception rate in ``[0, 1)``.
         weights: (E,) non-negative edge weights; default 1.
         solver: the Potts solver of step 1: ``"expansion"``, ``"bp"`` or ``"icm"``.
@@ -259,16 +269,13 @@ class Regions(Prior):
         self.n_regions = int(n_regions)
 
     def _set_common(self, neighbors, beta, epsilon, weights, solver) -> None:
-        self._edges, self._w = _edge_list(neighbors, weights)
-        if not _is_real(beta) or not (math.isfinite(beta) and beta >= 0):
-            raise ModelError(f"beta must be a finite number >= 0 (the Potts coupling of the "
-                             f"region labels), got {beta!r}")
-        if not _is_real(epsilon) or not (math.isfinite(epsilon) and 0 <= epsilon < 1):
-            raise ModelError(f"epsilon must be a number in [0, 1) (the exception rate; 0 makes "
-                             f"the policy piecewise constant over regions), got {epsilon!r}")
+        self._edges, self._w, beta = _potts_graph(neighbors, weights, beta)
+        epsilon = real_number(epsilon, "epsilon", 0, 1, open_high=True, hint="It is the "
+                              "exception rate; 0 makes the policy piecewise constant over "
+                              "regions.")
         if solver not in mrf.METHODS:
             raise ModelError(f"unknown solver {solver!r}; choose one of {mrf.METHODS}")
-        self.beta, self.epsilon, self.solver = float(beta), float(epsilon), solver
+        self.beta, self.epsilon, self.solver = beta, epsilon, solver
         self.edges = torch.as_tensor(self._edges)
         self.weights = torch.as_tensor(self._w)
         self._strength = self.beta * self._w
@@ -724,7 +731,7 @@ class RegionsCRP(Regions):
     Args:
         neighbors: (E, 2) int edges between states.
         alpha: CRP concentration > 0.
-        beta: Potts coupling >= 0.
+        beta: Potts coupling >= 0, as in :class:`Regions`.
         epsilon: exception rate in ``[0, 1)``.
         max_regions: the most regions (None: S).
         weights: (E,) non-negative edge weights; default 1.
@@ -734,14 +741,13 @@ class RegionsCRP(Regions):
     def __init__(self, neighbors, alpha: float = 1.0, beta: float = 1.0, epsilon: float = 0.05,
                  max_regions: int | None = None, weights=None, solver: str = "expansion"):
         self._set_common(neighbors, beta, epsilon, weights, solver)
-        if not _is_real(alpha) or not (math.isfinite(alpha) and alpha > 0):
-            raise ModelError(f"alpha must be a finite number > 0 (the CRP concentration), got "
-                             f"{alpha!r}")
+        alpha = real_number(alpha, "alpha", 0, open_low=True, hint="It is the CRP "
+                            "concentration.")
         if max_regions is not None and (isinstance(max_regions, bool) or not isinstance(
                 max_regions, int | np.integer) or max_regions < 1):
             raise ModelError(f"max_regions must be None (no cap) or a positive integer, got "
                              f"{max_regions!r}")
-        self.alpha = float(alpha)
+        self.alpha = alpha
         self.max_regions = None if max_regions is None else int(max_regions)
 
     @classmethod

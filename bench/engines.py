@@ -2,7 +2,8 @@
 
 Ours: :func:`ours_posterior` / :func:`ours_loglik` run :func:`pgm.forward_backward` /
 :func:`pgm.log_likelihood` with the transitions of a variant ("auto", "dense", "sparse");
-:func:`ours_chunked_estep` runs the E-step over chunks of trajectories (bounded memory).
+:func:`ours_chunked_estep` runs the E-step over chunks of trajectories (bounded memory);
+:func:`ours_sparse_evidence` runs on the model's sparse evidence (what EM uses when it can).
 A new engine variant (e.g. a GPU or compiled path) plugs in as another entry of
 ``problems.VARIANTS`` / ``ChainProblem.transitions`` or another function here.
 
@@ -37,6 +38,16 @@ def ours_posterior(problem: ChainProblem, variant: str = "auto", n: int | None =
 def ours_loglik(problem: ChainProblem, variant: str = "auto", n: int | None = None,
                 T: int | None = None) -> float:
     return float(pgm.log_likelihood(*problem.potentials(variant, n, T)).sum())
+
+
+def ours_sparse_evidence(problem: ChainProblem, counts: bool = True):
+    """One engine call on the model's :class:`pgm.SparseEvidence` (built inside the timed call
+    from the observations): :func:`pgm.expected_counts`, or the summed log-likelihood."""
+    evidence = problem.model.sparse_evidence(problem.demos)
+    if evidence is None:
+        raise RuntimeError("this model has no sparse evidence")
+    args = (problem.log_init, problem.log_trans("auto"), evidence, problem.lengths)
+    return pgm.expected_counts(*args) if counts else float(pgm.log_likelihood(*args).sum())
 
 
 def dense_counts(counts) -> Tensor:

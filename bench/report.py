@@ -205,7 +205,10 @@ def targets(results: dict[str, dict]) -> list[list[str]]:
 
     if (w := m("W5")) is not None:
         rows.append(["W5: >= 1000x TraceEnum (log-likelihood, same model)",
-                     f"{fmt_ratio(w['loglik_ratio'])} (E-step {fmt_ratio(w['estep_ratio'])}), "
+                     f"sparse evidence {fmt_ratio(w['loglik_ratio'])} (E-step "
+                     f"{fmt_ratio(w['estep_ratio'])}); dense evidence "
+                     f"{fmt_ratio(w['loglik_ratio_dense'])} (E-step "
+                     f"{fmt_ratio(w['estep_ratio_dense'])}), "
                      f"rel diff {fmt_diff(w['rel_diff'])}",
                      _verdict(w["loglik_ratio"] >= 1000 and w["rel_diff"] <= 1e-9)])
     if (w := m("W1")) is not None:
@@ -225,8 +228,9 @@ def targets(results: dict[str, dict]) -> list[list[str]]:
                      _verdict(all(w[f"S{S}_roofline_fraction"] >= 0.5 for S in sizes))])
     if (w := m("W3")) is not None:
         rows.append([f"W3: sparse one E-step < 5 s (S = {w['S_full']})",
-                     f"{fmt_s(w['full_seconds'])} s (chunked; one call would need "
-                     f"{w['one_call_gib']:.0f} GiB of {w['ram_gib']:.0f} GiB)",
+                     f"{fmt_s(w['full_seconds'])} s (sparse evidence, one call; on dense "
+                     f"evidence {fmt_s(w['chunked_dense_seconds'])} s in chunks, as one call "
+                     f"it would need {w['one_call_gib']:.0f} GiB of {w['ram_gib']:.0f} GiB)",
                      _verdict(w["full_seconds"] < 5)])
         rows.append([f"W3: at S = {w['S_cmp']} >= 50x hmmlearn (dense)",
                      f"ours auto {fmt_ratio(w['cmp_ratio_auto'])}, ours dense "

@@ -149,10 +149,10 @@ def _hmm_peers(r: Result, cases: list[dict], p: ChainProblem, cfg: Config, *,
 
 
 class _Counter:
-    """Counts and times calls of pgm.forward_backward / pgm.log_likelihood (patched in place:
+    """Counts and times calls of pgm.expected_counts / pgm.log_likelihood (patched in place:
     inference.em and inference.scoring look them up on the pgm module at call time)."""
 
-    names = ("forward_backward", "log_likelihood")
+    names = ("expected_counts", "log_likelihood")
 
     def __init__(self):
         self.calls = dict.fromkeys(self.names, 0)
@@ -207,6 +207,12 @@ def w1(cfg: Config) -> dict:
         estep_cases.append(r.case(f"E-step (forward-backward), {variant}", tv,
                                   _kind(p.log_trans(variant)),
                                   float(pv.log_likelihood.sum()), f"ours E-step ({variant})"))
+    with r.phase("ours E-step, sparse evidence"):
+        ts, stats = measure(lambda: E.ours_sparse_evidence(p), cfg.repeat, budget=cfg.budget)
+    estep_cases.append(r.case("E-step (expected counts), sparse evidence", ts,
+                              f"auto: {auto}, pgm.SparseEvidence",
+                              float(stats.log_likelihood.sum()),
+                              "ours E-step, sparse evidence"))
     with r.phase("ours log-likelihood"):
         tl, ll_only = measure(lambda: E.ours_loglik(p, "auto"), cfg.repeat, budget=cfg.budget)
     ll_case = r.case("log-likelihood (forward)", tl, f"auto: {auto}", ll_only,
@@ -222,19 +228,19 @@ def w1(cfg: Config) -> dict:
             return em(p.model, p.demos, n_restarts=1, seed=0)
         with r.phase("ours EM"):
             t_em, res = measure(fit, cfg.repeat, warmup=0, budget=cfg.budget)
-    n_e = counter.calls["forward_backward"]
+    n_e = counter.calls["expected_counts"]
     r.info["EM"] = {
-        "E-steps (forward_backward calls)": n_e,
+        "E-steps (expected_counts calls)": n_e,
         "soft iterations": len(res.soft_history), "hard iterations (n_iter)": res.n_iter,
         "converged": bool(res.converged),
         "log_likelihood calls (polish scoring)": counter.calls["log_likelihood"],
-        "seconds in forward_backward": round(counter.seconds["forward_backward"], 3),
+        "seconds in expected_counts": round(counter.seconds["expected_counts"], 3),
         "seconds in log_likelihood": round(counter.seconds["log_likelihood"], 3),
         "seconds elsewhere (M-steps, potentials, bookkeeping)": round(
-            t_em.runs[-1] - counter.seconds["forward_backward"]
+            t_em.runs[-1] - counter.seconds["expected_counts"]
             - counter.seconds["log_likelihood"], 3),
         "mean seconds per E-step inside EM": round(
-            counter.seconds["forward_backward"] / max(n_e, 1), 4)}
+            counter.seconds["expected_counts"] / max(n_e, 1), 4)}
     em_case = r.case(f"EM fit ({n_e} E-steps)", t_em, "inference.em, n_restarts=1",
                      float(res.log_likelihood), "ours EM")
     # the fitted policy's log-likelihood by hmmlearn: the EM result is checked too
@@ -253,8 +259,9 @@ def w1(cfg: Config) -> dict:
         "em_ratio": em_case["peers"][0]["ratio"],
         "em_ratio_xi": em_case["peers"][1]["ratio"],
         "em_seconds": t_em.seconds, "estep_seconds": t.seconds}
-    r.note("Ours times pgm.forward_backward on precomputed potentials (log_obs cached, as EM "
-           "caches it); hmmlearn's score_samples computes its frame likelihoods inside. "
+    r.note("Ours times pgm.forward_backward on precomputed potentials (log_obs cached), and "
+           "pgm.expected_counts on the model's sparse evidence built inside the timed call (what "
+           "EM runs for this model); hmmlearn's score_samples computes its frame likelihoods inside. "
            "score_samples returns posteriors but no pairwise (xi) counts, so it is a lower "
            "bound on hmmlearn's E-step; 'E-step (xi)' is hmmlearn's own fit E-step "
            "(_do_estep with params='st').")
@@ -408,6 +415,16 @@ def w3(cfg: Config) -> dict:
     S_full = n_full * n_full
     r.info["full W3 setup seconds"] = {k: round(v, 2) for k, v in full.setup.items()}
     kind_full = _kind(full.log_trans("auto"))
+    # the target: one E-step on sparse evidence (all trajectories in one call)
+    name_sparse = f"ours E-step on sparse evidence S={S_full}, one call"
+    with r.phase(name_sparse):
+        ts, stats = measure(lambda: E.ours_sparse_evidence(full), cfg.repeat,
+                            budget=cfg.budget)
+    sparse_case = r.case(
+        f"full E-step S = {S_full}, B = {B_full} x T = {T_full}, sparse evidence (one call)",
+        ts, f"auto: {kind_full}, pgm.SparseEvidence (K = "
+            f"{full.model.sparse_evidence(full.demos[:1]).index.shape[1]})",
+        float(stats.log_likelihood.sum()), name_sparse)
     chunks = math.ceil(B_full / chunk)
     name = f"ours chunked E-step (auto) S={S_full}, one chunk of {chunk}"
     with r.phase(name):
@@ -417,11 +434,18 @@ def w3(cfg: Config) -> dict:
     chunk_elems = chunk * T_full * S_full
     per_elem = (r.memory[name]["peak"] - base) * 2**20 / chunk_elems
     full_case = r.case(
-        f"full E-step S = {S_full}, B = {B_full} x T = {T_full} (chunks of {chunk})",
+        f"full E-step S = {S_full}, B = {B_full} x T = {T_full}, dense evidence (chunks of "
+        f"{chunk})",
         tc.scaled(chunks, f"extrapolated x{chunks} from one chunk of {chunk} trajectories "
                           f"(chunks are independent, equal-cost calls)"),
         f"auto: {kind_full}, chunked", None, name)
     full_case["ours"]["one_chunk_seconds"] = tc.seconds
+    first = full.demos[list(range(chunk))]
+    ll_sparse = float(pgm.log_likelihood(full.log_init, full.log_trans("auto"),
+                                         full.model.sparse_evidence(first),
+                                         first.lengths).sum())
+    r.info["first chunk: log-likelihood, sparse vs dense evidence (rel diff)"] = \
+        f"{abs(ll_sparse - ll_c) / abs(ll_c):.2g}"
     A = full.model.n_actions
     one_call = per_elem * B_full * T_full * S_full
     dense_bytes = (one_call + A * S_full**2 * 8 + DENSE_SS_ARRAYS * S_full**2 * 8)
@@ -459,8 +483,13 @@ def w3(cfg: Config) -> dict:
            f"alive at the peak, measured on one chunk), ~{one_call / 2**30:.1f} GiB in all, so "
            f"the full W3 runs in chunks of {chunk} trajectories (counts and log-likelihoods add "
            f"up across chunks); each chunk's log_obs is built inside the timed call.")
+    r.note("The target row is the E-step on sparse evidence (pgm.SparseEvidence: the K states "
+           "each NeighborNoise symbol allows), one call over every trajectory with the "
+           "evidence built inside the timed call; it is what inference.em runs for this model. "
+           "The dense-evidence row is the same E-step on (B, T, S) log_obs in chunks.")
     r.metrics = r.data["metrics"] = {
-        "full_seconds": full_case["ours"]["seconds"], "S_full": S_full,
+        "full_seconds": sparse_case["ours"]["seconds"],
+        "chunked_dense_seconds": full_case["ours"]["seconds"], "S_full": S_full,
         "one_call_gib": one_call / 2**30, "dense_gib": dense_bytes / 2**30,
         "ram_gib": mem_total / 2**30, "S_cmp": S_last,
         "cmp_ratio_auto": auto_case["peers"][0]["ratio"],
@@ -556,6 +585,18 @@ def w5(cfg: Config) -> dict:
         te, stats = measure(lambda: E.chain_estep(p), cfg.repeat, budget=cfg.budget)
     e_case = r.case("E-step (expected counts)", te, f"expected_counts(engine='chain'), {auto}",
                     stats.log_likelihood, "ours E-step")
+    with r.phase("ours log-likelihood, sparse evidence"):
+        tls, ll_s = measure(lambda: E.ours_sparse_evidence(p, counts=False), cfg.repeat,
+                            budget=cfg.budget)
+    lls_case = r.case("log-likelihood, sparse evidence", tls,
+                      f"auto: {auto}, pgm.SparseEvidence", ll_s,
+                      "ours log-likelihood, sparse evidence")
+    with r.phase("ours E-step, sparse evidence"):
+        tes, stats_s = measure(lambda: E.ours_sparse_evidence(p), cfg.repeat,
+                               budget=cfg.budget)
+    es_case = r.case("E-step (expected counts), sparse evidence", tes,
+                     f"pgm.expected_counts, {auto}, pgm.SparseEvidence",
+                     float(stats_s.log_likelihood.sum()), "ours E-step, sparse evidence")
 
     # TraceEnum is linear in T (pyro.markov); extrapolate only if the full run would be long
     probe_T = min(T, 100)
@@ -569,9 +610,10 @@ def w5(cfg: Config) -> dict:
     ours_ref = ll if scale == 1 else E.ours_loglik(target)
     with r.phase("TraceEnum log-likelihood"):
         t, ll_enum = measure(lambda: E.enum_loglik(target), cfg.repeat, budget=cfg.budget)
-    r.peer(ll_case, "TraceEnum_ELBO (pgm.enum.log_likelihood)",
-           t if how is None else t.scaled(scale, how), ll_enum, ours_ref,
-           phase="TraceEnum log-likelihood")
+    for case in (ll_case, lls_case):
+        r.peer(case, "TraceEnum_ELBO (pgm.enum.log_likelihood)",
+               t if how is None else t.scaled(scale, how), ll_enum, ours_ref,
+               phase="TraceEnum log-likelihood")
     with r.phase("TraceEnum E-step"):
         t2, enum_stats = measure(lambda: E.enum_estep(target), cfg.repeat, budget=cfg.budget)
     checks = {}
@@ -579,12 +621,20 @@ def w5(cfg: Config) -> dict:
         ours_counts = E.dense_counts(stats.transition_counts).numpy()
         checks["max |count diff| / max count"] = E.max_abs(
             enum_stats.transition_counts.numpy(), ours_counts) / float(np.abs(ours_counts).max())
-    r.peer(e_case, "TraceEnum E-step (autograd of the tilted log-likelihood)",
-           t2 if how is None else t2.scaled(scale, how), enum_stats.log_likelihood,
-           stats.log_likelihood if scale == 1 else None, checks, phase="TraceEnum E-step")
-    r.metrics = r.data["metrics"] = {"loglik_ratio": ll_case["peers"][0]["ratio"],
-                                     "estep_ratio": e_case["peers"][0]["ratio"],
-                                     "rel_diff": ll_case["peers"][0]["rel_diff"]}
+    for case in (e_case, es_case):
+        r.peer(case, "TraceEnum E-step (autograd of the tilted log-likelihood)",
+               t2 if how is None else t2.scaled(scale, how), enum_stats.log_likelihood,
+               stats.log_likelihood if scale == 1 else None, checks, phase="TraceEnum E-step")
+    r.note("The sparse-evidence rows run the same exact recursions on pgm.SparseEvidence (the "
+           "states each NeighborNoise symbol allows, built inside the timed call); "
+           "PolicyRecognition.log_likelihood and inference.em use it for this model, so they "
+           "are the target rows.")
+    r.metrics = r.data["metrics"] = {"loglik_ratio": lls_case["peers"][0]["ratio"],
+                                     "estep_ratio": es_case["peers"][0]["ratio"],
+                                     "loglik_ratio_dense": ll_case["peers"][0]["ratio"],
+                                     "estep_ratio_dense": e_case["peers"][0]["ratio"],
+                                     "rel_diff": max(ll_case["peers"][0]["rel_diff"],
+                                                     lls_case["peers"][0]["rel_diff"])}
     return r.data
 
 

@@ -30,6 +30,7 @@ import pgm
 from models.demonstrations import Demonstrations
 from models.priors import Prior, Uniform
 from models.recognition import PolicyRecognition
+from pgm.checks import integer
 from pgm.errors import ImpossibleData, ModelError
 
 from .scoring import policy_log_likelihoods
@@ -104,24 +105,35 @@ def _on_successors(env, counts) -> Tensor:
 
 
 def expected_counts(model: PolicyRecognition, demos: Demonstrations, policy,
-                    engine: str = "chain", log_obs: Tensor | None = None, *,
+                    engine: str = "chain",
+                    log_obs: Tensor | pgm.SparseEvidence | None = None, *,
                     memory_budget: float = MEMORY_BUDGET) -> _Statistics:
     """E-step statistics under ``policy`` (deterministic or stochastic) from either engine.
 
     Returns the total log-likelihood, the expected transition counts (S, K) on the slots of
     ``model.env.successor_table()`` (``N[s, k]`` counts moves ``s -> index[s, k]``) and the
-    initial counts (S,). The chain engine runs on trajectory chunks whose arrays fit
-    ``memory_budget`` bytes; ``log_obs`` (B, T, S) may be passed to skip recomputing the
-    observation likelihoods.
+    initial counts (S,). The chain engine runs in one call on the model's sparse evidence
+    when it has one (:meth:`PolicyRecognition.sparse_evidence`), else on trajectory chunks
+    whose arrays fit ``memory_budget`` bytes; ``log_obs`` (B, T, S) or a
+    :class:`pgm.SparseEvidence` may be passed to skip recomputing the observation
+    likelihoods. Data impossible under ``policy`` raise ImpossibleData naming the
+    trajectory and the step, from either engine.
     """
     if engine == "chain":
         log_trans = model.chain_log_transitions(policy)
+        if log_obs is None:
+            log_obs = model.sparse_evidence(demos)
+        if isinstance(log_obs, pgm.SparseEvidence):
+            stats = pgm.expected_counts(model.initial.log(), log_trans, log_obs, demos.lengths)
+            return _Statistics(float(stats.log_likelihood.sum()),
+                               _on_successors(model.env, stats.transition_counts),
+                               stats.initial_counts)
         log_lik, counts, initial = 0.0, 0.0, 0.0
         for rows in _chunks(demos.lengths, model.n_states, memory_budget):
             part = log_obs[rows] if log_obs is not None else \
                 model.observation_log_likelihood(demos[rows.tolist()])
-            post = pgm.forward_backward(model.initial.log(), log_trans, part,
-                                        demos.lengths[rows])
+            post = pgm.expected_counts(model.initial.log(), log_trans, part,
+                                       demos.lengths[rows])
             log_lik += float(post.log_likelihood.sum())
             counts = counts + _on_successors(model.env, post.transition_counts)
             initial = initial + post.initial_counts
@@ -132,6 +144,14 @@ def expected_counts(model: PolicyRecognition, demos: Demonstrations, policy,
         trans_tilt = torch.zeros(S, S, dtype=torch.float64, requires_grad=True)
         ll = pgm.enum.log_likelihood(model.pyro_model, demos, policy, initial_tilt=init_tilt,
                                      transition_tilt=trans_tilt, max_plate_nesting=1)
+        if torch.isneginf(ll):
+            # the chain engine raises ImpossibleData naming the trajectory and the step
+            chain = expected_counts(model, demos, policy, "chain", log_obs,
+                                    memory_budget=memory_budget)
+            raise ModelError(f"TraceEnum gives log-likelihood -inf under this policy, but the "
+                             f"chain engine finds the data possible (log-likelihood "
+                             f"{chain.log_likelihood:.6g}): the enumeration underflowed; use "
+                             f"engine='chain'")
         n0, n = torch.autograd.grad(ll, (init_tilt, trans_tilt), allow_unused=True,
                                     materialize_grads=True)  # no transition when all T_b = 1
         # the gradients carry round-off (~1e-17) where the count is exactly zero: impossible
@@ -172,7 +192,7 @@ def _soft_scores(w: Tensor, visits: Tensor) -> Tensor:
     return visits[:, None] * torch.log(w.clamp(min=1e-300))
 
 
-def _check_args(model, demos, prior, init, max_iter, tol, n_restarts, soft_iter, engine):
+def _check_args(model, demos, prior, init, max_iter, tol, n_restarts, soft_iter, engine, seed):
     if not isinstance(model, PolicyRecognition):
         raise ModelError(f"model must be a PolicyRecognition, got {type(model).__name__}")
     model.check(demos)
@@ -180,14 +200,19 @@ def _check_args(model, demos, prior, init, max_iter, tol, n_restarts, soft_iter,
         raise ModelError(f"prior must be a models.priors.Prior, got {type(prior).__name__}")
     for name, value, low in (("max_iter", max_iter, 1), ("n_restarts", n_restarts, 1),
                              ("soft_iter", soft_iter, 1)):
-        if not isinstance(value, int) or isinstance(value, bool) or value < low:
-            raise ModelError(f"{name} must be an integer >= {low}, got {value!r}")
+        integer(value, name, low)
+    if seed is not None:
+        integer(seed, "seed", 0, 2**63 - 1, hint="Pass None (seed 0) or a non-negative int.")
     if not (isinstance(tol, (int, float)) and tol >= 0):
         raise ModelError(f"tol must be a non-negative number, got {tol!r}")
     if engine not in ENGINES:
         raise ModelError(f"unknown engine {engine!r}; choose one of {ENGINES}")
     if init is not None:
-        model.action_probabilities(init)  # validates shape and values
+        try:
+            model.action_probabilities(init)  # validates shape and values
+        except ModelError as exc:
+            raise ModelError(f"init must be None, an (S,) policy or an (S, A) stochastic "
+                             f"table: {exc}") from exc
 
 
 def _normalise(counts: Tensor) -> Tensor:
@@ -215,8 +240,10 @@ class _Fit:
         self.learn_initial, self.tol, self.bar = learn_initial, tol, bar
         self.trans = model.env.successor_table()[1]  # (A, S, K)
         size = len(demos) * int(demos.lengths.max()) * model.n_states * 8
-        cache = engine == "chain" and size <= MEMORY_BUDGET / 4
-        self.log_obs = model.observation_log_likelihood(demos) if cache else None
+        #: the E-steps' evidence: sparse if the model has it, else dense (B, T, S) if small
+        self.log_obs = model.sparse_evidence(demos) if engine == "chain" else None
+        if self.log_obs is None and engine == "chain" and size <= MEMORY_BUDGET / 4:
+            self.log_obs = model.observation_log_likelihood(demos)
 
     def e_step(self, model, policy) -> tuple[_Statistics, PolicyRecognition]:
         """Statistics under ``policy``, and the model with its initial re-estimated if asked."""
@@ -304,6 +331,9 @@ class _Fit:
             result = better
 
     def _log_obs(self, model) -> Tensor:
+        """The dense (B, T, S) observation log-likelihoods (for scoring candidate policies)."""
+        if isinstance(self.log_obs, pgm.SparseEvidence):
+            return self.log_obs.dense()
         return self.log_obs if self.log_obs is not None else \
             model.observation_log_likelihood(self.demos)
 
@@ -322,7 +352,8 @@ def em(model: PolicyRecognition, demos: Demonstrations, prior: Prior | None = No
             table (soft start from it) or an (S,) policy (hard EM from it, no soft phase).
         max_iter: hard-EM iterations per restart (polishing rounds included).
         tol: stop when the objective improves by less than ``tol`` (or the policy is unchanged).
-        seed: seeds the random kicks of restarts 1..n_restarts-1.
+        seed: None (as 0) or an int in 0..2**63 - 1; seeds the random kicks of restarts
+            1..n_restarts-1.
         progress: show a progress bar over E-steps.
         n_restarts: restart 0 starts from ``init`` (or the uniform soft table); each further
             restart redraws the actions of a random ``KICK`` fraction of the best policy so far
@@ -340,11 +371,11 @@ def em(model: PolicyRecognition, demos: Demonstrations, prior: Prior | None = No
     Returns:
         :class:`EMResult` of the restart with the highest log posterior.
     """
-    _check_args(model, demos, prior, init, max_iter, tol, n_restarts, soft_iter, engine)
+    _check_args(model, demos, prior, init, max_iter, tol, n_restarts, soft_iter, engine, seed)
     start_time = time.perf_counter()
     prior = prior or Uniform()
     S, A = model.n_states, model.n_actions
-    generator = torch.Generator().manual_seed(seed if seed is not None else 0)
+    generator = torch.Generator().manual_seed(int(seed) if seed is not None else 0)
     hard_start = init is not None and torch.as_tensor(init).dim() == 1
     per_restart = max_iter + (0 if hard_start else soft_iter)
     best: EMResult | None = None

@@ -25,7 +25,7 @@ from pyro.distributions import Categorical, Independent, Normal
 from pyro.distributions import TorchDistribution as Distribution
 from torch import Tensor
 
-from pgm.checks import probability_table
+from pgm.checks import probability_table, real_number
 from pgm.draws import categorical
 from pgm.errors import ModelError
 
@@ -69,6 +69,31 @@ class ObservationModel(ABC):
     @abstractmethod
     def check(self, y: Tensor, trajectory: int) -> None:
         """Raise ModelError if one trajectory's observations (T,) or (T, d) are out of range."""
+
+    def symbol_table(self, max_states: int) -> tuple[Tensor, Tensor] | None:
+        """The states each observation symbol allows, for :class:`pgm.SparseEvidence`.
+
+        Returns (index, values) (Y, K): ``values[y, k] = log p(y | s = index[y, k])`` over the
+        states with p(y | s) > 0 (empty slots: -inf), or ``None`` for continuous observations
+        or when some symbol allows more than ``max_states`` states. Built from
+        :meth:`log_likelihood` in blocks of symbols (O(Y S) time, O(256 S) memory) and cached.
+        """
+        cache = self.__dict__.setdefault("_symbol_tables", {})
+        if max_states not in cache:
+            cache[max_states] = self._build_symbol_table(max_states) if self.discrete else None
+        return cache[max_states]
+
+    def _build_symbol_table(self, max_states: int) -> tuple[Tensor, Tensor] | None:
+        blocks = []
+        for start in range(0, self.n_symbols, 256):
+            y = torch.arange(start, min(self.n_symbols, start + 256))
+            block = self.log_likelihood(y[None])[0]  # (n, S)
+            if int(torch.isfinite(block).sum(-1).max()) > max_states:
+                return None
+            blocks.append(block)
+        K = max(1, max(int(torch.isfinite(b).sum(-1).max()) for b in blocks))
+        values, index = zip(*(b.topk(K, dim=-1) for b in blocks))
+        return torch.cat(index), torch.cat(values)
 
 
 class TabularObservation(ObservationModel):
@@ -136,9 +161,9 @@ class NeighborNoise(ObservationModel):
         if env.neighbors is None:
             raise ModelError("NeighborNoise needs an environment with .neighbors (a spatial one, "
                              "such as GridWorld); use TabularObservation for others")
-        p_correct = float(p_correct)
-        if not 0.0 <= p_correct <= 1.0:
-            raise ModelError(f"p_correct must lie in [0, 1], got {p_correct}")
+        p_correct = real_number(p_correct, "p_correct of the NeighborNoise observation model",
+                                0.0, 1.0, hint="It is the probability of observing the true "
+                                "cell.")
         S = env.n_states
         edges = torch.as_tensor(env.neighbors, dtype=torch.long).reshape(-1, 2)
         both = torch.cat([edges, edges.flip(-1)])  # directed (s, neighbour) pairs
@@ -167,6 +192,16 @@ class NeighborNoise(ObservationModel):
         table[rows, self.neighbor_index[self.neighbor_mask]] += \
             self.p_neighbor[:, None].expand_as(self.neighbor_index)[self.neighbor_mask]
         return table
+
+    def _build_symbol_table(self, max_states: int) -> tuple[Tensor, Tensor] | None:
+        """(S, 1 + D) from the neighbour lists in O(S D): y is seen from y and its neighbours."""
+        index = torch.cat([torch.arange(self.n_states)[:, None], self.neighbor_index], 1)
+        near = torch.where(self.neighbor_mask, self.p_neighbor.log()[self.neighbor_index],
+                           torch.tensor(-math.inf, dtype=torch.float64))
+        values = torch.cat([self.p_self.log()[:, None], near], 1)
+        if int(torch.isfinite(values).sum(-1).max()) > max_states:
+            return None
+        return index, values
 
     def log_likelihood(self, y: Tensor) -> Tensor:
         y = torch.as_tensor(y)
@@ -201,29 +236,53 @@ class NeighborNoise(ObservationModel):
         return {"kind": "neighbor_noise", "p_correct": self.p_correct}
 
 
+class _Normal(Normal):
+    """Normal whose log density is ``-z**2 / 2 - log(scale) - log(2 pi) / 2`` with
+    ``z = (value - loc) / scale``: torch's form ``(value - loc)**2 / (2 scale**2)`` is inf / inf
+    = NaN for a scale above ~1e154 and an observation ~scale away (a typical sample)."""
+
+    def log_prob(self, value: Tensor) -> Tensor:
+        if self._validate_args:
+            self._validate_sample(value)
+        z = (value - self.loc) / self.scale
+        return -0.5 * z**2 - self.scale.log() - 0.5 * math.log(2 * math.pi)
+
+
+#: Smallest ``sigma`` of :class:`GaussianObservation`: below it, the log density
+#: ``-(d / sigma)**2 / 2`` of states a distance d ~ 1 from an observation overflows float64 to
+#: -inf, so the observation looks impossible under every state but the nearest.
+SIGMA_MIN = 1e-150
+#: Largest ``sigma``: above it, sampled observations ``coords + sigma * noise`` can overflow.
+SIGMA_MAX = 1e300
+
+
 class GaussianObservation(ObservationModel):
-    """Real observations in coordinate space: ``y_t ~ N(coords[s_t], sigma^2 I)``, y (d,)."""
+    """Real observations in coordinate space: ``y_t ~ N(coords[s_t], sigma^2 I)``, y (d,).
+
+    ``sigma`` is a real number in ``[SIGMA_MIN, SIGMA_MAX]`` (1e-150 to 1e300), the range
+    over which log-likelihoods and samples stay finite.
+    """
 
     discrete = False
 
     def __init__(self, env: Environment, sigma: float):
         if env.coords is None:
             raise ModelError("GaussianObservation needs an environment with .coords (S, d)")
-        sigma = float(sigma)
-        if not (sigma > 0 and math.isfinite(sigma)):
-            raise ModelError(f"sigma must be a positive finite number, got {sigma}")
+        sigma = real_number(sigma, "sigma of the GaussianObservation model", SIGMA_MIN,
+                            SIGMA_MAX, hint="It is the standard deviation of the observation "
+                            "noise, in coordinate units.")
         self.coords = torch.as_tensor(env.coords, dtype=torch.float64)
         self.sigma = sigma
         self.n_states, self.dim = self.coords.shape
 
     def log_likelihood(self, y: Tensor) -> Tensor:
         y = torch.as_tensor(y, dtype=torch.float64)
-        sq = ((y.unsqueeze(-2) - self.coords) ** 2).sum(-1)  # (B, T, S)
-        ll = -0.5 * sq / self.sigma**2 - self.dim * math.log(self.sigma * math.sqrt(2 * math.pi))
+        every_state = self.distribution(torch.arange(self.n_states))
+        ll = every_state.log_prob(self.fill_missing(y).unsqueeze(-2))  # (B, T, S)
         return torch.where(self.missing(y)[..., None], torch.zeros((), dtype=ll.dtype), ll)
 
     def distribution(self, states: Tensor) -> Distribution:
-        return Independent(Normal(self.coords[states], self.sigma), 1)
+        return Independent(_Normal(self.coords[states], self.sigma), 1)
 
     def sample(self, states: Tensor, generator: torch.Generator | None = None) -> Tensor:
         noise = torch.randn(states.shape + (self.dim,), dtype=torch.float64, generator=generator)
@@ -246,15 +305,28 @@ class GaussianObservation(ObservationModel):
 
 
 def observation_from_description(description: dict, env: Environment) -> ObservationModel:
-    """Rebuild an observation model from :meth:`ObservationModel.describe` and its environment."""
+    """Rebuild an observation model from :meth:`ObservationModel.describe` and its environment.
+
+    Raises ModelError for a description that is not a dict, lacks a key its kind needs, or
+    holds a bad value (the model's constructor names it).
+    """
+    if not isinstance(description, dict):
+        raise ModelError(f"an observation description must be a dict with a 'kind' key, got "
+                         f"{description!r:.80}; use ObservationModel.describe() to make one")
     kind = description.get("kind")
+
+    def need(key: str):
+        if key not in description:
+            raise ModelError(f"{kind!r} observation description lacks the {key!r} key")
+        return description[key]
+
     if kind == "tabular":
-        return TabularObservation(description["probs"])
+        return TabularObservation(need("probs"))
     if kind == "exact":
         return ExactObservation(env)
     if kind == "neighbor_noise":
-        return NeighborNoise(env, description["p_correct"])
+        return NeighborNoise(env, need("p_correct"))
     if kind == "gaussian":
-        return GaussianObservation(env, description["sigma"])
+        return GaussianObservation(env, need("sigma"))
     raise ModelError(f"unknown observation model kind {kind!r}; expected tabular, exact, "
                      f"neighbor_noise or gaussian")

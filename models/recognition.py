@@ -42,6 +42,10 @@ SPARSE_MIN_STATES = 256
 SPARSE_RATIO = 8
 
 
+#: Sparse evidence is used when each observation allows at most S / this many states.
+SPARSE_EVIDENCE_DIVISOR = 8
+
+
 class Potentials(NamedTuple):
     """Chain potentials for :func:`pgm.forward_backward` (unpack with ``*``)."""
 
@@ -61,6 +65,13 @@ class PolicyRecognition:
     """
 
     def __init__(self, env: Environment, observation: ObservationModel, initial=None):
+        if not isinstance(env, Environment):
+            raise ModelError(f"env must be an Environment (e.g. GridWorld), got "
+                             f"{type(env).__name__}")
+        if not isinstance(observation, ObservationModel):
+            raise ModelError(f"observation must be an ObservationModel (TabularObservation, "
+                             f"ExactObservation, NeighborNoise or GaussianObservation), got "
+                             f"{type(observation).__name__}")
         if observation.n_states != env.n_states:
             raise ModelError(f"the observation model has {observation.n_states} states but the "
                              f"environment has {env.n_states}")
@@ -131,6 +142,16 @@ class PolicyRecognition:
         self.check(demos)
         return self.observation.log_likelihood(demos.padded())
 
+    def sparse_evidence(self, demos: Demonstrations) -> pgm.SparseEvidence | None:
+        """The observation log-likelihoods as :class:`pgm.SparseEvidence` (the padded symbols
+        and the states each symbol allows) when the observation model is discrete and no symbol
+        allows more than S / 8 states; ``None`` otherwise (use observation_log_likelihood)."""
+        table = self.observation.symbol_table(max(1, self.n_states // SPARSE_EVIDENCE_DIVISOR))
+        if table is None:
+            return None
+        self.check(demos)
+        return pgm.SparseEvidence(*table, demos.padded(), self.n_states)
+
     def potentials(self, demos: Demonstrations, policy) -> Potentials:
         """Chain potentials of the marginal state chain under ``policy``."""
         log_trans = self.chain_log_transitions(policy)
@@ -138,8 +159,12 @@ class PolicyRecognition:
                           demos.lengths)
 
     def log_likelihood(self, demos: Demonstrations, policy) -> Tensor:
-        """(B,) ``log p(y_b | pi)`` by the fast engine."""
-        return pgm.log_likelihood(*self.potentials(demos, policy))
+        """(B,) ``log p(y_b | pi)`` by the fast engine (on sparse evidence when it pays)."""
+        evidence = self.sparse_evidence(demos)
+        if evidence is None:
+            return pgm.log_likelihood(*self.potentials(demos, policy))
+        return pgm.log_likelihood(self.initial.log(), self.chain_log_transitions(policy),
+                                  evidence, demos.lengths)
 
     def posterior(self, demos: Demonstrations, policy) -> pgm.Posterior:
         """Exact state posterior under ``policy`` by the fast engine."""
@@ -262,9 +287,12 @@ class PolicyRecognition:
 
 def model_from_description(description: dict) -> PolicyRecognition:
     """Rebuild a :class:`PolicyRecognition` from :meth:`PolicyRecognition.describe`."""
-    try:
-        env = environment_from_description(description["environment"])
-        obs = observation_from_description(description["observation"], env)
-        return PolicyRecognition(env, obs, description.get("initial"))
-    except (KeyError, TypeError) as exc:
-        raise ModelError(f"incomplete model description: missing {exc}") from exc
+    if not isinstance(description, dict):
+        raise ModelError(f"a model description must be a dict, got {description!r:.80}; use "
+                         f"PolicyRecognition.describe() to make one")
+    for key in ("environment", "observation"):
+        if key not in description:
+            raise ModelError(f"incomplete model description: missing the {key!r} key")
+    env = environment_from_description(description["environment"])
+    obs = observation_from_description(description["observation"], env)
+    return PolicyRecognition(env, obs, description.get("initial"))

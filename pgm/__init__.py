@@ -6,9 +6,12 @@ networks (:mod:`pgm.render`). ``pgm`` knows nothing about policies.
 """
 
 from . import enum, render
-from .chain import Posterior, forward_backward, log_likelihood, sample_paths, viterbi
+from .chain import (Counts, Posterior, expected_counts, forward_backward, log_likelihood,
+                    sample_paths, viterbi)
 from .errors import ImpossibleData, ModelError
+from .evidence import SparseEvidence
 from .sparse import RowSparse
 
-__all__ = ["ImpossibleData", "ModelError", "Posterior", "enum", "forward_backward",
-           "log_likelihood", "render", "RowSparse", "sample_paths", "viterbi"]
+__all__ = ["Counts", "ImpossibleData", "ModelError", "Posterior", "SparseEvidence", "enum",
+           "expected_counts", "forward_backward", "log_likelihood", "render", "RowSparse",
+           "sample_paths", "viterbi"]

@@ -9,12 +9,19 @@ common length ``T``:
 * ``log_obs``   (B, T, S): log p(y_t | s_t = s) (0 for a missing observation);
 * ``lengths``   (B,) int: the number of valid steps of each trajectory (default ``T``).
 
+Log potentials are real and finite or -inf (zero probability); a complex, NaN or +inf entry is
+a :class:`pgm.ModelError`, and so is a finite one with ``|x| > finfo(dtype).max / (8 T)``
+(~2e307 / T in float64): a path's log potential sums 2T entries and must not overflow.
+
 Conventions: no transition before the first observation (``s_1 ~ init``), no end-state
 potential, entries past a trajectory's length are ignored. The recursions run in probability
 space with one scale factor per step (``c_t = p(y_t | y_<t)``), after subtracting the per-step
 maximum of ``log_obs`` and the global maxima of ``log_init``/``log_trans``, so they neither
 underflow nor overflow at any ``T``; ``log p(y) = sum_t log c_t + shifts``, summed once in float64.
 No autograd graph is built (cost: two matrix-vector products per step and O(B T S) memory).
+On CPU tensors each pass over T runs as one compiled loop (:mod:`pgm.kernels`); elsewhere (and
+with ``COMPILED = False``) the same recursions run step by step in torch.
+:func:`expected_counts` returns the EM statistics alone and takes :class:`pgm.SparseEvidence`.
 
 An impossible sequence (zero likelihood) raises :class:`pgm.ModelError` naming the trajectory
 and the first time step at which no state is possible.
@@ -28,11 +35,14 @@ import torch
 from torch import Tensor
 
 from . import kernels
+from .checks import as_float64, as_int64, integer, log_potentials
 from .draws import categorical
 from .errors import ImpossibleData, ModelError
+from .evidence import SparseEvidence
 from .sparse import RowSparse
 
-__all__ = ["Posterior", "forward_backward", "log_likelihood", "viterbi", "sample_paths"]
+__all__ = ["Counts", "Posterior", "expected_counts", "forward_backward", "log_likelihood",
+           "viterbi", "sample_paths"]
 
 #: Run the scaled recursions through the compiled loops of :mod:`pgm.kernels` on CPU tensors
 #: (False: the step-by-step torch loops, which serve every other device).
@@ -88,16 +98,14 @@ class _Chain:
 
 
 def _as_float(x, name: str) -> Tensor:
-    if isinstance(x, Tensor):
-        t = x
-    else:
-        try:
-            t = torch.as_tensor(x, dtype=torch.float64)
-        except (TypeError, ValueError, RuntimeError) as exc:
-            raise ModelError(f"{name} must be a numeric array, got {type(x).__name__}") from exc
-    if not t.is_floating_point():
-        t = t.to(torch.float64)
-    return t
+    """A real floating tensor: floating tensors as given, integer and bool tensors and
+    array-likes as float64; complex or non-numeric input is a ModelError."""
+    if not isinstance(x, Tensor):
+        return as_float64(x, name)
+    if x.is_complex():
+        raise ModelError(f"{name} is a complex tensor ({x.dtype}); log potentials are real "
+                         f"numbers: pass {name}.real if its imaginary part is meant to be zero")
+    return x if x.is_floating_point() else x.to(torch.float64)
 
 
 def _shifted_exp(x: Tensor, dims: tuple[int, ...]) -> tuple[Tensor, Tensor]:
@@ -105,6 +113,19 @@ def _shifted_exp(x: Tensor, dims: tuple[int, ...]) -> tuple[Tensor, Tensor]:
     shift = x.amax(dim=dims, keepdim=True)
     shift = torch.where(torch.isfinite(shift), shift, torch.zeros_like(shift))
     return torch.exp(x - shift), shift
+
+
+def _lengths(lengths, B: int, T: int, device) -> Tensor:
+    """The validated (B,) int64 lengths in 1..T (all T if ``None``)."""
+    if lengths is None:
+        return torch.full((B,), T, dtype=torch.long, device=device)
+    lengths = as_int64(lengths, "lengths", 1, T, axes=("trajectory",),
+                       hint=f"lengths[b] is the number of valid steps of trajectory b, at "
+                            f"most T = {T} (the padded length of log_obs)")
+    if lengths.shape != (B,):
+        raise ModelError(f"lengths must have shape ({B},), one length per trajectory of "
+                         f"log_obs, got shape {tuple(lengths.shape)}")
+    return lengths.to(device)
 
 
 def _prepare(log_init, log_trans, log_obs, lengths) -> _Chain:
@@ -137,27 +158,12 @@ def _prepare(log_init, log_trans, log_obs, lengths) -> _Chain:
                          f"got {tuple(log_trans.shape)}")
     trans_values = log_trans.values if sparse else log_trans
     for name, x in (("log_init", log_init), ("log_trans", trans_values), ("log_obs", log_obs)):
-        bad = torch.isnan(x) | (x == float("inf"))
-        if bad.any():
-            where = tuple(int(i) for i in bad.nonzero()[0])
-            raise ModelError(f"{name} contains NaN or +inf at index {where}; log potentials must "
-                             f"be finite or -inf (zero probability)")
+        log_potentials(x, name, T)
 
-    if lengths is None:
-        lengths = torch.full((B,), T, dtype=torch.long, device=log_obs.device)
-    else:
-        lengths = torch.as_tensor(lengths, device=log_obs.device)
-        if lengths.shape != (B,) or lengths.is_floating_point() or lengths.is_complex():
-            raise ModelError(f"lengths must be a ({B},) integer tensor, got shape "
-                             f"{tuple(lengths.shape)} and dtype {lengths.dtype}")
-        lengths = lengths.long()
-        bad = (lengths < 1) | (lengths > T)
-        if bad.any():
-            b = int(bad.nonzero()[0, 0])
-            raise ModelError(f"lengths[{b}] = {int(lengths[b])} is outside 1..T = 1..{T} "
-                             f"(the padded length of log_obs)")
+    lengths = _lengths(lengths, B, T, log_obs.device)
     mask = torch.arange(T, device=log_obs.device) < lengths[:, None]
-    log_obs = torch.where(mask[..., None], log_obs, torch.zeros((), dtype=dtype))
+    if not bool(mask.all()):
+        log_obs = torch.where(mask[..., None], log_obs, torch.zeros((), dtype=dtype))
 
     init, init_shift = _shifted_exp(log_init, (-1,))
     if sparse:
@@ -341,7 +347,15 @@ def _last(x: Tensor, lengths: Tensor) -> Tensor:
 
 
 def _log_posterior(chain: _Chain) -> Posterior:
-    """The same posterior summaries as the scaled engine, computed in log space."""
+    """The same posterior summaries as the scaled engine, computed in log space.
+
+    Each step's marginals (pairwise marginals) are a softmax over that step's states (state
+    pairs) rather than ``exp(la + lb - log p(y))``: the same in exact arithmetic, and still
+    distributions when the log potentials exceed the dtype's resolution of O(1) differences
+    (``|x| eps > 1``: 1e300 in float64, 1e8 in float32), where neither that difference nor a
+    log-sum-exp normaliser is exact. They are then the marginals of potentials perturbed by the
+    rounding of their sums (about ``eps |x| T`` nats): paths closer than that count as ties.
+    """
     B, T, S = chain.shape
     log_alpha = _log_forward(chain)
     ll = torch.logsumexp(_last(log_alpha, chain.lengths), -1)
@@ -349,6 +363,7 @@ def _log_posterior(chain: _Chain) -> Posterior:
     sparse = chain.sparse
     width = chain.log_trans.index.shape[1] if sparse else S
     counts = torch.zeros(S, width, dtype=log_alpha.dtype, device=log_alpha.device)
+    zero = torch.zeros((), dtype=log_alpha.dtype, device=log_alpha.device)
     lb = log_beta[:, T - 1]
     for t in range(T - 2, -1, -1):
         valid = chain.mask[:, t + 1]
@@ -357,11 +372,12 @@ def _log_posterior(chain: _Chain) -> Posterior:
             pair = chain.log_trans.values + ahead[:, chain.log_trans.index]  # (B, S, K)
         else:
             pair = chain.log_trans + ahead[:, None, :]
-        pair = log_alpha[:, t, :, None] + pair - ll[:, None, None]
-        counts += (pair.exp() * valid[:, None, None]).sum(0)
+        pair = torch.softmax((log_alpha[:, t, :, None] + pair).flatten(1), -1).view_as(pair)
+        # torch.where, not a product: padded steps may hold NaN (all -inf pairs)
+        counts += torch.where(valid[:, None, None], pair, zero).sum(0)
         lb = torch.where(valid[:, None], _log_pull(ahead, chain.log_trans), lb)
         log_beta[:, t] = lb
-    gamma = (log_alpha + log_beta - ll[:, None, None]).exp() * chain.mask[..., None]
+    gamma = torch.where(chain.mask[..., None], torch.softmax(log_alpha + log_beta, -1), zero)
     if sparse:
         counts = chain.log_trans.with_values(counts)
     return Posterior(log_likelihood=ll.double(), state_marginals=gamma,
@@ -382,9 +398,16 @@ def forward_backward(log_init, log_trans, log_obs, lengths=None) -> Posterior:
         :class:`Posterior` with ``log_likelihood`` (B,), ``state_marginals`` (B, T, S),
         ``transition_counts`` (S, S) = ``P * sum_{b,t} alpha_t^T (e_{t+1} beta_{t+1} / c_{t+1})``
         and ``initial_counts`` (S,). Trajectories whose dynamic range within one step exceeds
-        float range (potentials more than ~650 nats apart) are redone in log space.
+        float range (potentials more than ~650 nats apart) are redone in log space. A
+        :class:`pgm.SparseEvidence` ``log_obs`` is expanded to the dense array.
     """
-    chain = _prepare(log_init, log_trans, log_obs, lengths)
+    if isinstance(log_obs, SparseEvidence):
+        log_obs = log_obs.dense()
+    return _posterior(_prepare(log_init, log_trans, log_obs, lengths))
+
+
+def _posterior(chain: _Chain) -> Posterior:
+    """forward_backward on prepared potentials."""
     alpha, scale = _forward(chain)
     unsafe = _unsafe(chain, scale)
     if not unsafe.any():
@@ -411,18 +434,105 @@ def log_likelihood(log_init, log_trans, log_obs, lengths=None, *,
 
     ``impossible="raise"`` raises ImpossibleData for a zero-probability trajectory;
     ``impossible="-inf"`` returns -inf for it instead (for scoring many candidate models).
+    ``log_obs`` may be a :class:`pgm.SparseEvidence` (O(K) work per step and kept state).
     """
     if impossible not in ("raise", "-inf"):
         raise ModelError(f"impossible must be 'raise' or '-inf', got {impossible!r}")
-    chain = _prepare(log_init, log_trans, log_obs, lengths)
+    if isinstance(log_obs, SparseEvidence):
+        return _sparse_statistics(log_init, log_trans, log_obs, lengths, False,
+                                  impossible == "raise").log_likelihood
+    return _chain_log_likelihood(_prepare(log_init, log_trans, log_obs, lengths),
+                                 impossible == "raise")
+
+
+def _chain_log_likelihood(chain: _Chain, strict: bool) -> Tensor:
+    """log_likelihood on prepared potentials."""
     _, scale = _forward(chain, store=False)
     ll = _log_likelihood(chain, scale)
     unsafe = _unsafe(chain, scale)
     if unsafe.any():
         sub = _rows(chain, unsafe)
-        log_alpha = _log_forward(sub, strict=impossible == "raise")
+        log_alpha = _log_forward(sub, strict=strict)
         ll[unsafe] = torch.logsumexp(_last(log_alpha, sub.lengths), -1).double()
     return ll
+
+
+@dataclass(frozen=True)
+class Counts:
+    """The EM statistics of a batch of chains (a :class:`Posterior` without the marginals).
+
+    Attributes:
+        log_likelihood: (B,) log p(y_b), float64.
+        transition_counts: (S, S), or a :class:`RowSparse` on the pattern of a sparse
+            ``log_trans``: sum over b and t of p(s_t = i, s_{t+1} = j | y_b).
+        initial_counts: (S,) sum over b of p(s_1 = s | y_b).
+    """
+
+    log_likelihood: Tensor
+    transition_counts: Tensor | RowSparse
+    initial_counts: Tensor
+
+
+def expected_counts(log_init, log_trans, log_obs, lengths=None) -> Counts:
+    """The expected transition and initial counts and log p(y_b), without the (B, T, S)
+    marginals (arguments as in :func:`forward_backward`).
+
+    With a :class:`pgm.SparseEvidence` ``log_obs`` the recursions keep only the states each
+    observation allows: O(K K_P) per step for row-sparse transitions (K states per symbol,
+    K_P successors per state), O(K S) for dense ones, and O(total slots) memory, so a
+    10000-state grid costs what a 5-state chain does. Otherwise this is forward_backward.
+    """
+    if isinstance(log_obs, SparseEvidence):
+        return _sparse_statistics(log_init, log_trans, log_obs, lengths, True, True)
+    post = forward_backward(log_init, log_trans, log_obs, lengths)
+    return Counts(post.log_likelihood, post.transition_counts, post.initial_counts)
+
+
+def _sparse_statistics(log_init, log_trans, evidence: SparseEvidence, lengths, counts: bool,
+                       strict: bool) -> Counts:
+    """log p(y_b) and (if ``counts``) the counts on sparse evidence by the compiled pass;
+    trajectories whose step normalisers underflow are redone on their dense evidence."""
+    if not (COMPILED and kernels.usable(evidence.values)):
+        chain = _prepare(log_init, log_trans, evidence.dense(), lengths)
+        if not counts:
+            return Counts(_chain_log_likelihood(chain, strict), None, None)
+        post = _posterior(chain)
+        return Counts(post.log_likelihood, post.transition_counts, post.initial_counts)
+    B, T, S = evidence.shape
+    dtype = evidence.values.dtype
+    # validates and exponentiates log_init and log_trans (a one-step stand-in for log_obs,
+    # so their magnitude bound is checked again for T steps)
+    head = _prepare(log_init, log_trans, torch.zeros(B, 1, S, dtype=dtype), None)
+    log_potentials(head.log_init, "log_init", T)
+    log_potentials(head.log_trans.values if head.sparse else head.log_trans, "log_trans", T)
+    lengths = _lengths(lengths, B, T, torch.device("cpu"))
+    ev_shift = evidence.values.amax(-1)
+    ev_shift = torch.where(torch.isfinite(ev_shift), ev_shift, torch.zeros_like(ev_shift))
+    ev_values = torch.exp(evidence.values - ev_shift[:, None])
+    tiny = torch.finfo(dtype).tiny ** 0.9  # as in _unsafe
+    log_scale, unsafe, n, n0 = kernels.evidence_pass(
+        head.init, head.trans, evidence.index, ev_values, evidence.symbols, lengths, tiny,
+        counts)
+    valid = (torch.arange(T) < lengths[:, None]) & (evidence.symbols >= 0)
+    shifts = torch.where(valid, ev_shift[evidence.symbols.clamp(min=0)], 0.0).double().sum(-1)
+    ll = (log_scale.double() + shifts + head.init_shift.double()
+          + head.trans_shift.double() * (lengths - 1).double())
+    if counts and head.sparse:
+        n = head.trans.with_values(n)
+    if unsafe.any():
+        rows = unsafe.nonzero()[:, 0]
+        sub = _prepare(head.log_init[rows], head.log_trans[rows] if head.batched_trans
+                       else head.log_trans, evidence.rows(rows).dense(), lengths[rows])
+        sub = replace(sub, ids=rows)
+        if counts:
+            slow = _posterior(sub)
+            ll[rows] = slow.log_likelihood
+            n0 = n0 + slow.initial_counts
+            n = n.with_values(n.values + slow.transition_counts.values) if head.sparse \
+                else n + slow.transition_counts
+        else:
+            ll[rows] = _chain_log_likelihood(sub, strict)
+    return Counts(ll, n, n0)
 
 
 def _filtered_log(chain: _Chain) -> Tensor:
@@ -481,11 +591,17 @@ def sample_paths(log_init, log_trans, log_obs, lengths=None, *, num_samples: int
 
     s_L ~ alpha_L, then s_t ~ alpha_t(i) P[i, s_{t+1}] for t = L-1, ..., 1 (in log space).
 
+    ``num_samples`` is a positive int (not a bool); ``generator`` a :class:`torch.Generator`
+    or None (torch's global generator).
+
     Returns:
         (num_samples, B, T) int64 paths, -1 past each trajectory's length.
     """
-    if not isinstance(num_samples, int) or num_samples < 1:
-        raise ModelError(f"num_samples must be a positive integer, got {num_samples!r}")
+    num_samples = integer(num_samples, "num_samples", low=1,
+                          hint="It is the number of paths drawn per trajectory.")
+    if generator is not None and not isinstance(generator, torch.Generator):
+        raise ModelError(f"generator must be a torch.Generator or None, got "
+                         f"{type(generator).__name__}; e.g. torch.Generator().manual_seed(0)")
     chain = _prepare(log_init, log_trans, log_obs, lengths)
     log_alpha = _filtered_log(chain)
     B, T, S = chain.shape

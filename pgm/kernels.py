@@ -27,7 +27,7 @@ from torch import Tensor
 
 from .sparse import RowSparse
 
-__all__ = ["usable", "forward", "backward"]
+__all__ = ["usable", "forward", "backward", "evidence_pass"]
 
 KIND_SHARED, KIND_BATCHED, KIND_SPARSE = 0, 1, 2
 
@@ -42,9 +42,14 @@ def _times(x, out, kind, mat, index, values, forward):
     B, S = x.shape
     if kind == KIND_SHARED:
         np.dot(x, mat[0], out)
-    elif kind == KIND_BATCHED:
+    elif kind == KIND_BATCHED:  # row by row, skipping states of zero mass
+        out[:] = 0.0
         for b in range(B):
-            out[b] = np.dot(x[b], mat[b])
+            for i in range(S):
+                xi = x[b, i]
+                if xi != 0.0:
+                    for j in range(S):
+                        out[b, j] += xi * mat[b, i, j]
     elif forward:
         K = index.shape[1]
         out[:] = 0.0
@@ -174,3 +179,148 @@ def backward(trans: Tensor | RowSparse, emis: Tensor, scale: Tensor, alpha: Tens
               alpha.contiguous().numpy(), lengths.contiguous().numpy(),
               *_operands(trans, emis.dtype, False), gamma.numpy(), w.numpy())
     return gamma, w
+
+
+@_jit
+def _slots(symbol, ev_index, k):
+    """The state of slot k of a step whose symbol is ``symbol`` (-1: every state, slot = state)."""
+    return k if symbol < 0 else ev_index[symbol, k]
+
+
+@_jit
+def _evidence_pass(init, symbols, lengths, ev_index, ev_values, kind, mat, index, values,
+                   tiny, counts, init_counts, log_scale, unsafe):
+    """Scaled forward(-backward) per trajectory on the states each observation allows.
+
+    Step t of trajectory b has the slots of ``ev_index[symbols[b, t]]`` (K of them, with
+    evidence ``ev_values``) or, for symbol -1, every state with evidence 1. alpha and beta are
+    kept on those slots only, so a step costs O(K K_P) for sparse transitions (K_P successors
+    per state) and O(K S) for dense ones. Writes log_scale[b] = sum_t log c_t; sets unsafe[b]
+    (and stops that trajectory) when some c_t < tiny. If ``counts`` is not empty, adds the
+    pairwise counts (on the slots of ``index`` when sparse, else (S, S)) and initial counts.
+    """
+    B, T = symbols.shape
+    S = init.shape[1]
+    K_e = ev_index.shape[1]
+    want = counts.shape[0] > 0
+    tmp = np.zeros(S, dtype=init.dtype)
+    beta_next = np.empty(S, dtype=init.dtype)
+    beta_cur = np.empty(S, dtype=init.dtype)
+    for b in range(B):
+        L = lengths[b]
+        off = np.empty(L + 1, dtype=np.int64)
+        off[0] = 0
+        for t in range(L):
+            off[t + 1] = off[t] + (S if symbols[b, t] < 0 else K_e)
+        alpha = np.empty(off[L], dtype=init.dtype)
+        scale = np.empty(L, dtype=init.dtype)
+        m = b if kind == KIND_BATCHED else 0
+        total = 0.0
+        for t in range(L):
+            y = symbols[b, t]
+            width = off[t + 1] - off[t]
+            if t > 0:  # tmp = alpha_{t-1} @ P
+                yp = symbols[b, t - 1]
+                for k in range(off[t] - off[t - 1]):
+                    a = alpha[off[t - 1] + k]
+                    if a == 0.0:
+                        continue
+                    s = _slots(yp, ev_index, k)
+                    if kind == KIND_SPARSE:
+                        for kk in range(index.shape[1]):
+                            tmp[index[s, kk]] += a * values[s, kk]
+                    else:
+                        for j in range(S):
+                            tmp[j] += a * mat[m, s, j]
+            c = 0.0
+            for k in range(width):
+                s = _slots(y, ev_index, k)
+                e = 1.0 if y < 0 else ev_values[y, k]
+                v = (init[b, s] if t == 0 else tmp[s]) * e
+                alpha[off[t] + k] = v
+                c += v
+            if t > 0:  # clear tmp
+                if kind == KIND_SPARSE:
+                    yp = symbols[b, t - 1]
+                    for k in range(off[t] - off[t - 1]):
+                        if alpha[off[t - 1] + k] != 0.0:
+                            s = _slots(yp, ev_index, k)
+                            for kk in range(index.shape[1]):
+                                tmp[index[s, kk]] = 0.0
+                else:
+                    tmp[:] = 0.0
+            scale[t] = c
+            if not c >= tiny:
+                unsafe[b] = True
+                break
+            total += np.log(c)
+            inv = 1.0 / c
+            for k in range(width):
+                alpha[off[t] + k] *= inv
+        log_scale[b] = total
+        if unsafe[b] or not want:
+            continue
+        # backward: beta on the slots of step t, from w_{t+1} = e beta_{t+1} / c_{t+1} in tmp
+        for k in range(off[L] - off[L - 1]):
+            beta_next[k] = 1.0
+        for t in range(L - 2, -1, -1):
+            y, yn = symbols[b, t], symbols[b, t + 1]
+            inv = 1.0 / scale[t + 1]
+            for k in range(off[t + 2] - off[t + 1]):
+                e = 1.0 if yn < 0 else ev_values[yn, k]
+                tmp[_slots(yn, ev_index, k)] += e * beta_next[k] * inv
+            for k in range(off[t + 1] - off[t]):
+                a = alpha[off[t] + k]
+                if a == 0.0:
+                    beta_cur[k] = 0.0
+                    continue
+                s = _slots(y, ev_index, k)
+                acc = 0.0
+                if kind == KIND_SPARSE:
+                    for kk in range(index.shape[1]):
+                        v = values[s, kk] * tmp[index[s, kk]]
+                        acc += v
+                        counts[s, kk] += a * v
+                else:
+                    for j in range(S):
+                        v = mat[m, s, j] * tmp[j]
+                        acc += v
+                        counts[s, j] += a * v
+                beta_cur[k] = acc
+            for k in range(off[t + 2] - off[t + 1]):
+                tmp[_slots(yn, ev_index, k)] = 0.0
+            beta_next, beta_cur = beta_cur, beta_next
+        y0 = symbols[b, 0]
+        for k in range(off[1]):
+            init_counts[_slots(y0, ev_index, k)] += alpha[k] * beta_next[k]
+
+
+def evidence_pass(init: Tensor, trans: Tensor | RowSparse, ev_index: Tensor, ev_values: Tensor,
+                  symbols: Tensor, lengths: Tensor, tiny: float, counts: bool
+                  ) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
+    """The scaled recursions on sparse evidence (see ``_evidence_pass``).
+
+    Args:
+        init: (B, S) shifted, exponentiated initial potentials; ``trans`` likewise.
+        ev_index, ev_values: (Y, K) the states each symbol allows and exp(log p(y | s) - shift).
+        symbols: (B, T) int64, -1 where missing; lengths (B,).
+        tiny: the smallest safe step normaliser.
+        counts: also run the backward pass and return the counts.
+
+    Returns:
+        sum_t log c_t (B,), unsafe (B,) bool, transition counts (S, K) or (S, S) (on ``trans``'s
+        pattern, to be multiplied by nothing) and initial counts (S,), or ``None`` twice.
+    """
+    B, S = init.shape
+    dtype = init.dtype
+    kind, mat, index, values = _operands(trans, dtype, True)
+    width = (index.shape[1] if kind == KIND_SPARSE else S) if counts else 0
+    n = torch.zeros((S if counts else 0, width), dtype=dtype)
+    n0 = torch.zeros(S if counts else 0, dtype=dtype)
+    log_scale = torch.zeros(B, dtype=dtype)
+    unsafe = torch.zeros(B, dtype=torch.bool)
+    _evidence_pass(init.contiguous().numpy(), symbols.contiguous().numpy(),
+                   lengths.contiguous().numpy(), ev_index.contiguous().numpy(),
+                   ev_values.contiguous().numpy(), kind, mat, index, values, tiny, n.numpy(),
+                   n0.numpy(), log_scale.numpy(), unsafe.numpy())
+    return log_scale, unsafe, (n if counts else None), (n0 if counts else None)

@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import json
 import math
 import os
 import re
 import sys
 import traceback
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -33,50 +34,30 @@ OBSERVATIONS = ("neighbor", "exact", "gaussian")
 
 
 # ----------------------------------------------------------------------------- argument types
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
+def _number(kind: type, what: str, ok: Callable[[Any], bool]) -> Callable[[str], Any]:
+    """An argparse type: ``kind(text)`` if it satisfies ``ok``, else "expected {what}"."""
+    def convert(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {value}")
+        return value
+    convert.__name__ = what  # argparse names the type by it in its own messages
+    return convert
+
+
+_positive_int = _number(int, "a positive integer", lambda v: v >= 1)
+_nonnegative_int = _number(int, "an integer >= 0", lambda v: v >= 0)
+_probability = _number(float, "a probability in [0, 1]", lambda v: 0.0 <= v <= 1.0)
+_positive_float = _number(float, "a positive finite number", lambda v: 0.0 < v < math.inf)
 
 
 def _size(text: str) -> int:
     value = _positive_int(text)
     if value < 2:
         raise argparse.ArgumentTypeError(f"the grid needs at least 2x2 cells, got {value}")
-    return value
-
-
-def _nonnegative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
-    return value
-
-
-def _probability(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a probability, got {text!r}") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {value}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {value}")
     return value
 
 
@@ -380,57 +361,13 @@ def cmd_simulate(args, parser) -> int:
     return 0
 
 
-def em_by_restart(model, demos, *, n_restarts: int, seed: int | None = None, on_restart=None,
-                  **em_kwargs):
-    """``inference.em(model, demos, n_restarts=n_restarts, seed=seed, **em_kwargs)``, one restart
-    per call, so that the best result so far exists between restarts.
-
-    Restart 0 is ``em``'s own (the soft start); restart r > 0 kicks the best policy so far with
-    ``em``'s generator, seeded alike, and runs ``em`` from it (hard EM and polishing), as
-    ``em`` does internally, so the result (policy, objective, history, restarts) is the same as
-    one call with ``n_restarts``. ``on_restart(best, done)`` is called after each of the
-    ``done`` restarts once there is a best result (``best.restarts`` lists the finished ones);
-    a KeyboardInterrupt propagates from the restart it interrupts.
-    """
-    import time
-
-    import inference
-    from inference.em import KICK, _kick, _random_table
-    from pgm.errors import ImpossibleData
-
-    start = time.perf_counter()
-    generator = torch.Generator().manual_seed(seed if seed is not None else 0)
-    init = em_kwargs.pop("init", None)
-    best, finals, first_error = None, [], None
-    for restart in range(n_restarts):
-        if restart > 0:
-            init = (_kick(best.policy, model.n_actions, KICK, generator) if best is not None
-                    else _random_table(model.n_states, model.n_actions, generator))
-        try:
-            result = inference.em(model, demos, init=init, n_restarts=1, seed=seed, **em_kwargs)
-        except ImpossibleData as exc:  # this restart began where the data are impossible
-            finals.append(-math.inf)
-            first_error = first_error or exc
-        else:
-            finals.append(result.log_posterior)
-            if best is None or result.log_posterior > best.log_posterior:
-                best = result
-        if best is not None:
-            best = dataclasses.replace(best, restarts=list(finals), seed=seed,
-                                       seconds=time.perf_counter() - start)
-            if on_restart is not None:
-                on_restart(best, restart + 1)
-    if best is None:
-        raise first_error
-    return best
-
-
 def cmd_fit(args) -> int:
     """Fit a deterministic policy by EM to a demonstrations file that describes its model.
 
     With ``--output`` the best fit so far is saved after every restart; on Ctrl-C that file is
     kept, one line says where it is, and the status is 130.
     """
+    import inference
     from models import model_from_description
 
     from .plots import plot_policies
@@ -458,8 +395,6 @@ def cmd_fit(args) -> int:
     make_prior = priors.prior_factory(args, model.env)
     beta = args.beta
     if args.cv:
-        import inference
-
         selection = inference.cross_validate(model, demos, make_prior, args.cv,
                                              n_folds=args.folds, seed=args.seed,
                                              n_restarts=args.restarts, max_iter=args.max_iter)
@@ -492,10 +427,10 @@ def cmd_fit(args) -> int:
         saved.append(done)
 
     try:
-        result = em_by_restart(model, demos, n_restarts=args.restarts, seed=args.seed,
-                               on_restart=checkpoint, max_iter=args.max_iter, prior=prior,
-                               learn_initial=args.learn_initial, engine=args.engine,
-                               progress=not args.quiet)
+        result = inference.em(model, demos, prior, n_restarts=args.restarts, seed=args.seed,
+                              on_restart=checkpoint, max_iter=args.max_iter,
+                              learn_initial=args.learn_initial, engine=args.engine,
+                              progress=not args.quiet)
     except KeyboardInterrupt:
         if not saved:
             raise

@@ -18,8 +18,10 @@ zero tilts on the initial state and on each transition: the expected counts).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
@@ -341,7 +343,8 @@ class _Fit:
 def em(model: PolicyRecognition, demos: Demonstrations, prior: Prior | None = None, init=None,
        max_iter: int = 100, tol: float = 1e-8, seed: int | None = None, progress: bool = False,
        *, n_restarts: int = 1, soft_iter: int = 50, learn_initial: bool = False,
-       engine: str = "chain", polish: bool | None = None) -> EMResult:
+       engine: str = "chain", polish: bool | None = None,
+       on_restart: Callable[[EMResult, int], None] | None = None) -> EMResult:
     """Fit a deterministic policy by (MAP-)EM.
 
     Args:
@@ -367,6 +370,10 @@ def em(model: PolicyRecognition, demos: Demonstrations, prior: Prior | None = No
             it helps (a coordinate ascent that hard EM alone cannot make). None (default) polishes
             when one round costs at most ~3e8 chain-step flops (small problems); True always;
             False never.
+        on_restart: called as ``on_restart(best, done)`` after each of the ``done`` restarts
+            once some restart has a result: ``best`` is the best result so far, complete
+            (``best.restarts`` lists the finished restarts), e.g. to save a checkpoint. An
+            exception it raises (a KeyboardInterrupt) ends the fit.
 
     Returns:
         :class:`EMResult` of the restart with the highest log posterior.
@@ -413,18 +420,24 @@ def em(model: PolicyRecognition, demos: Demonstrations, prior: Prior | None = No
                     continue
             if result is None:
                 finals.append(-math.inf)
-                continue
-            if polish is not False:
-                result = fit.polish(start_model, result, max_iter,
-                                    math.inf if polish else POLISH_BUDGET)
-            result.soft_history = soft_history
-            finals.append(result.log_posterior)
-            if best is None or result.log_posterior > best.log_posterior:
-                best = result
+            else:
+                if polish is not False:
+                    result = fit.polish(start_model, result, max_iter,
+                                        math.inf if polish else POLISH_BUDGET)
+                result.soft_history = soft_history
+                finals.append(result.log_posterior)
+                if best is None or result.log_posterior > best.log_posterior:
+                    best = result
+            if on_restart is not None and best is not None:
+                on_restart(_so_far(best, finals, seed, start_time), restart + 1)
     if best is None:
         raise ImpossibleData(
             f"every restart ({n_restarts}) began at a policy under which the data are "
             f"impossible; pass more n_restarts, or an init policy that explains the data")
-    best.restarts, best.seed = finals, seed
-    best.seconds = time.perf_counter() - start_time
-    return best
+    return _so_far(best, finals, seed, start_time)
+
+
+def _so_far(best: EMResult, finals: list[float], seed: int | None, start: float) -> EMResult:
+    """A copy of the best result with the restarts' objectives, the seed and the time so far."""
+    return dataclasses.replace(best, restarts=list(finals), seed=seed,
+                               seconds=time.perf_counter() - start)

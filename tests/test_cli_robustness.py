@@ -17,7 +17,7 @@ import torch
 
 import inference
 from cli import experts
-from cli.main import em_by_restart, main
+from cli.main import main
 from inference.results import load_fit
 from models import Demonstrations, GridWorld, NeighborNoise, PolicyRecognition
 
@@ -49,16 +49,17 @@ def problem(path):
 
 
 # ----------------------------------------------------------------------------- restarts
-def test_restart_by_restart_equals_one_em_call():
-    """Bit-identical to one call, on a problem whose restarts end at different optima (and the
-    last restart is the best one here), so the kicks and their generator matter."""
+def test_on_restart_reports_each_restart_and_changes_nothing():
+    """em(on_restart=...) (the CLI's checkpoints) gives the result of a plain call, bit for bit,
+    on a problem whose restarts end at different optima (the last restart is the best one
+    here), and reports the best result so far after every restart."""
     env = GridWorld(3, 4, slip=0.2)
     model = PolicyRecognition(env, NeighborNoise(env, 0.5))
     demos = model.simulate(experts.random_policy(env, 0), 3, 8, seed=0)
     kwargs = dict(n_restarts=4, seed=3, max_iter=2, soft_iter=2, polish=False)
     whole = inference.em(model, demos, **kwargs)
     seen = []
-    parts = em_by_restart(model, demos, on_restart=lambda best, done: seen.append(
+    parts = inference.em(model, demos, on_restart=lambda best, done: seen.append(
         (done, best.log_posterior, list(best.restarts))), **kwargs)
     assert len(set(whole.restarts)) > 1  # the kicks matter: the restarts differ
     assert torch.equal(parts.policy, whole.policy) and torch.equal(parts.initial, whole.initial)
@@ -72,13 +73,14 @@ def test_restart_by_restart_equals_one_em_call():
 
 def test_ctrl_c_on_the_second_restart_keeps_the_first(tmp_path, capsys, monkeypatch, data_file):
     output = tmp_path / "fit.json"
-    real_em, calls = inference.em, []
+    real_em = inference.em
 
-    def em(*args, **kwargs):
-        calls.append(kwargs)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real_em(*args, **kwargs)
+    def em(*args, on_restart, **kwargs):
+        def interrupted(best, done):  # Ctrl-C while the second restart runs
+            if done == 2:
+                raise KeyboardInterrupt
+            on_restart(best, done)
+        return real_em(*args, on_restart=interrupted, **kwargs)
 
     monkeypatch.setattr(inference, "em", em)
     code, out, err = run(capsys, "fit", str(data_file), "--restarts", "3", "--seed", "3",

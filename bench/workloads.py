@@ -261,8 +261,8 @@ def w1(cfg: Config) -> dict:
         "em_seconds": t_em.seconds, "estep_seconds": t.seconds}
     r.note("Ours times pgm.forward_backward on precomputed potentials (log_obs cached), and "
            "pgm.expected_counts on the model's sparse evidence built inside the timed call (what "
-           "EM runs for this model); hmmlearn's score_samples computes its frame likelihoods inside. "
-           "score_samples returns posteriors but no pairwise (xi) counts, so it is a lower "
+           "EM runs for this model); hmmlearn's score_samples computes its frame likelihoods "
+           "inside. score_samples returns posteriors but no pairwise (xi) counts, so it is a lower "
            "bound on hmmlearn's E-step; 'E-step (xi)' is hmmlearn's own fit E-step "
            "(_do_estep with params='st').")
     return r.data

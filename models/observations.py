@@ -92,8 +92,8 @@ class ObservationModel(ABC):
                 return None
             blocks.append(block)
         K = max(1, max(int(torch.isfinite(b).sum(-1).max()) for b in blocks))
-        values, index = zip(*(b.topk(K, dim=-1) for b in blocks))
-        return torch.cat(index), torch.cat(values)
+        tops = [b.topk(K, dim=-1) for b in blocks]
+        return torch.cat([t.indices for t in tops]), torch.cat([t.values for t in tops])
 
 
 class TabularObservation(ObservationModel):

@@ -6,8 +6,15 @@ networks (:mod:`pgm.render`). ``pgm`` knows nothing about policies.
 """
 
 from . import enum, render
-from .chain import (Counts, Posterior, expected_counts, forward_backward, log_likelihood,
-                    sample_paths, viterbi)
+from .chain import (
+                    Counts,
+                    Posterior,
+                    expected_counts,
+                    forward_backward,
+                    log_likelihood,
+                    sample_paths,
+                    viterbi,
+)
 from .errors import ImpossibleData, ModelError
 from .evidence import SparseEvidence
 from .sparse import RowSparse

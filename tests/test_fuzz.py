@@ -774,7 +774,8 @@ REGRESSIONS = {
     "goal_gamma_str": (lambda: GoalDirected(_GRID, 1, gamma="x"),
                        "models/planning.py value_iteration: '<' between int and str TypeError"),
     "boltzmann_q_huge": (lambda: __import__("models.priors").priors.Boltzmann(
-        torch.full((6, 4), 1e308, dtype=torch.float64), beta=10.0).log_prob(torch.zeros(6, dtype=torch.long), 4),
+        torch.full((6, 4), 1e308, dtype=torch.float64), beta=10.0).log_prob(
+            torch.zeros(6, dtype=torch.long), 4),
         "models/priors/goal.py Boltzmann: RuntimeError 'value cannot be converted to type "
         "float without overflow'"),
     # --- inference

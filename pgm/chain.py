@@ -129,6 +129,8 @@ def _lengths(lengths, B: int, T: int, device) -> Tensor:
 
 
 def _prepare(log_init, log_trans, log_obs, lengths) -> _Chain:
+    if isinstance(log_obs, SparseEvidence):  # the functions that need (B, T, S) arrays
+        log_obs = log_obs.dense()
     log_obs = _as_float(log_obs, "log_obs")
     if log_obs.dim() != 3:
         raise ModelError(
@@ -399,10 +401,9 @@ def forward_backward(log_init, log_trans, log_obs, lengths=None) -> Posterior:
         ``transition_counts`` (S, S) = ``P * sum_{b,t} alpha_t^T (e_{t+1} beta_{t+1} / c_{t+1})``
         and ``initial_counts`` (S,). Trajectories whose dynamic range within one step exceeds
         float range (potentials more than ~650 nats apart) are redone in log space. A
-        :class:`pgm.SparseEvidence` ``log_obs`` is expanded to the dense array.
+        :class:`pgm.SparseEvidence` ``log_obs`` is expanded to the dense array (as in
+        :func:`viterbi` and :func:`sample_paths`).
     """
-    if isinstance(log_obs, SparseEvidence):
-        log_obs = log_obs.dense()
     return _posterior(_prepare(log_init, log_trans, log_obs, lengths))
 
 

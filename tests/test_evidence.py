@@ -134,6 +134,17 @@ def test_impossible_data_name_the_same_trajectory_and_step():
     assert math.isfinite(float(ll[0])) and ll[1] == -INF
 
 
+def test_viterbi_and_sampling_take_sparse_evidence():
+    (log_init, log_trans, ev, lengths), _ = possible(5)
+    dense = ev.dense()
+    for got, want in zip(pgm.viterbi(log_init, log_trans, ev, lengths),
+                         pgm.viterbi(log_init, log_trans, dense, lengths), strict=True):
+        assert torch.equal(got, want)
+    draws = [pgm.sample_paths(log_init, log_trans, x, lengths, num_samples=5,
+                              generator=torch.Generator().manual_seed(0)) for x in (ev, dense)]
+    assert torch.equal(*draws)
+
+
 def test_dense_log_obs_gives_the_forward_backward_counts():
     (log_init, log_trans, ev, lengths), _ = possible(3)
     post = pgm.forward_backward(log_init, log_trans, ev.dense(), lengths)

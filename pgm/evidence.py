@@ -81,6 +81,6 @@ class SparseEvidence:
         """The (B, T, S) ``log_obs`` array (O(B T S) memory)."""
         y = self.symbols.clamp(min=0)
         out = torch.full((*self.symbols.shape, self.n_states), float("-inf"),
-                         dtype=self.values.dtype)
+                         dtype=self.values.dtype, device=self.values.device)
         out.scatter_reduce_(-1, self.index[y], self.values[y], reduce="amax")
         return torch.where((self.symbols < 0)[..., None], torch.zeros((), dtype=out.dtype), out)

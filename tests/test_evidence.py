@@ -210,3 +210,22 @@ def test_em_with_sparse_evidence_equals_em_on_dense_evidence():
 def test_bad_sparse_evidence_is_a_model_error(args, match):
     with pytest.raises(ModelError, match=match):
         SparseEvidence(*args)
+
+
+def test_sparse_evidence_e_step_matches_trace_enum():
+    """The E-step EM runs on sparse evidence equals the TraceEnum path's (gradients of the
+    tilted Pyro log-likelihood) on the same model."""
+    env = models.GridWorld(6, 7, slip=0.1, walls=[(2, 3)])
+    model = models.PolicyRecognition(env, models.NeighborNoise(env, 0.7))
+    policy = torch.randint(0, 4, (env.n_states,), generator=torch.Generator().manual_seed(3))
+    demos = model.simulate(policy, 2, 6, seed=4)
+    assert model.sparse_evidence(demos) is not None  # 42 states: <= 5 per symbol pays
+    chain = inference.expected_counts(model, demos, policy, engine="chain")
+    enum = inference.expected_counts(model, demos, policy, engine="enum")
+    assert chain.log_likelihood == pytest.approx(enum.log_likelihood, rel=1e-9)
+    torch.testing.assert_close(chain.transition_counts, enum.transition_counts, rtol=1e-9,
+                               atol=1e-10)
+    torch.testing.assert_close(chain.initial_counts, enum.initial_counts, rtol=1e-9,
+                               atol=1e-10)
+    ll = model.log_likelihood(demos, policy)  # sparse evidence too
+    assert float(ll.sum()) == pytest.approx(enum.log_likelihood, rel=1e-9)

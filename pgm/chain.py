@@ -491,8 +491,8 @@ def expected_counts(log_init, log_trans, log_obs, lengths=None) -> Counts:
 
 def _sparse_statistics(log_init, log_trans, evidence: SparseEvidence, lengths, counts: bool,
                        strict: bool) -> Counts:
-    """log p(y_b) and (if ``counts``) the counts on sparse evidence by the compiled pass;
-    trajectories whose step normalisers underflow are redone on their dense evidence."""
+    """log p(y_b) and, if ``counts``, the counts (else None) on sparse evidence by the compiled
+    pass; trajectories whose step normalisers underflow are redone on their dense evidence."""
     if not (COMPILED and kernels.usable(evidence.values)):
         chain = _prepare(log_init, log_trans, evidence.dense(), lengths)
         if not counts:
@@ -516,7 +516,7 @@ def _sparse_statistics(log_init, log_trans, evidence: SparseEvidence, lengths, c
         counts)
     valid = (torch.arange(T) < lengths[:, None]) & (evidence.symbols >= 0)
     shifts = torch.where(valid, ev_shift[evidence.symbols.clamp(min=0)], 0.0).double().sum(-1)
-    ll = (log_scale.double() + shifts + head.init_shift.double()
+    ll = (log_scale + shifts + head.init_shift.double()
           + head.trans_shift.double() * (lengths - 1).double())
     if counts and head.sparse:
         n = head.trans.with_values(n)

@@ -308,7 +308,7 @@ def evidence_pass(init: Tensor, trans: Tensor | RowSparse, ev_index: Tensor, ev_
         counts: also run the backward pass and return the counts.
 
     Returns:
-        sum_t log c_t (B,), unsafe (B,) bool, transition counts (S, K) or (S, S) (on ``trans``'s
+        sum_t log c_t (B,) float64, unsafe (B,) bool, transition counts (S, K) or (S, S) (on ``trans``'s
         pattern, to be multiplied by nothing) and initial counts (S,), or ``None`` twice.
     """
     B, S = init.shape
@@ -317,7 +317,7 @@ def evidence_pass(init: Tensor, trans: Tensor | RowSparse, ev_index: Tensor, ev_
     width = (index.shape[1] if kind == KIND_SPARSE else S) if counts else 0
     n = torch.zeros((S if counts else 0, width), dtype=dtype)
     n0 = torch.zeros(S if counts else 0, dtype=dtype)
-    log_scale = torch.zeros(B, dtype=dtype)
+    log_scale = torch.zeros(B, dtype=torch.float64)  # summed in float64 whatever the dtype
     unsafe = torch.zeros(B, dtype=torch.bool)
     _evidence_pass(init.contiguous().numpy(), symbols.contiguous().numpy(),
                    lengths.contiguous().numpy(), ev_index.contiguous().numpy(),

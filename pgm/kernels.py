@@ -308,8 +308,9 @@ def evidence_pass(init: Tensor, trans: Tensor | RowSparse, ev_index: Tensor, ev_
         counts: also run the backward pass and return the counts.
 
     Returns:
-        sum_t log c_t (B,) float64, unsafe (B,) bool, transition counts (S, K) or (S, S) (on ``trans``'s
-        pattern, to be multiplied by nothing) and initial counts (S,), or ``None`` twice.
+        sum_t log c_t (B,) float64, unsafe (B,) bool, the transition counts (S, K) on
+        ``trans``'s slots or (S, S) (the products with P included) and the initial counts
+        (S,), or ``None`` twice.
     """
     B, S = init.shape
     dtype = init.dtype

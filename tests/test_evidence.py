@@ -229,3 +229,15 @@ def test_sparse_evidence_e_step_matches_trace_enum():
                                atol=1e-10)
     ll = model.log_likelihood(demos, policy)  # sparse evidence too
     assert float(ll.sum()) == pytest.approx(enum.log_likelihood, rel=1e-9)
+
+
+def test_float32_evidence_stays_float32_with_a_float64_log_likelihood():
+    (log_init, log_trans, ev, lengths), _ = possible(11, S=6, Y=8, K=3, T=5)
+    ev32 = SparseEvidence(ev.index, ev.values.float(), ev.symbols, ev.n_states)
+    got = pgm.expected_counts(log_init.float(), log_trans.float(), ev32, lengths)
+    ref = pgm.expected_counts(log_init, log_trans, ev, lengths)
+    assert got.log_likelihood.dtype == torch.float64
+    assert got.transition_counts.dtype == torch.float32
+    torch.testing.assert_close(got.log_likelihood, ref.log_likelihood, rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(got.transition_counts.double(), ref.transition_counts,
+                               rtol=1e-5, atol=1e-6)

@@ -302,9 +302,14 @@ class _Fit:
         """Single-state moves scored by the exact objective, then hard EM again, until none helps.
 
         Hard EM cannot leave a policy whose own posterior supports it; trying every other action
-        at every state the data leave (one batched engine call) can. Skipped when the estimated
-        cost C * B * T * S^2 of one round exceeds ``budget``.
+        at every state the data leave (one batched engine call, or one compiled pass per move on
+        sparse evidence) can. Skipped when the estimated cost C * B * T * W of one round exceeds
+        ``budget``: C moves, W = S^2 per step on dense evidence, K S on sparse evidence (K
+        states per observation).
         """
+        S = len(result.policy)
+        width = self.log_obs.index.shape[1] * S if isinstance(self.log_obs, pgm.SparseEvidence) \
+            else S * S
         A = self.trans.shape[0]
         while True:
             policy, state = result.policy, result.prior_state
@@ -314,7 +319,7 @@ class _Fit:
             moves = [(int(s), a) for s in left for a in range(A) if a != int(policy[s])]
             B, T = len(self.demos), int(self.demos.lengths.max())
             left_iter = max_iter - len(result.history)
-            if not moves or left_iter < 1 or len(moves) * B * T * len(policy) ** 2 > budget:
+            if not moves or left_iter < 1 or len(moves) * B * T * width > budget:
                 return result
             candidates = policy.repeat(len(moves), 1)
             for i, (s, a) in enumerate(moves):
@@ -332,10 +337,8 @@ class _Fit:
                 return result
             result = better
 
-    def _log_obs(self, model) -> Tensor:
-        """The dense (B, T, S) observation log-likelihoods (for scoring candidate policies)."""
-        if isinstance(self.log_obs, pgm.SparseEvidence):
-            return self.log_obs.dense()
+    def _log_obs(self, model) -> Tensor | pgm.SparseEvidence:
+        """The observation log-likelihoods for scoring candidate policies."""
         return self.log_obs if self.log_obs is not None else \
             model.observation_log_likelihood(self.demos)
 

@@ -14,6 +14,7 @@ import torch
 import inference
 import models
 import pgm
+from inference.scoring import policy_log_likelihoods
 from pgm import ModelError, SparseEvidence
 
 try:  # tests/ is a rootdir package in some layouts, a plain directory on sys.path in others
@@ -241,3 +242,37 @@ def test_float32_evidence_stays_float32_with_a_float64_log_likelihood():
     torch.testing.assert_close(got.log_likelihood, ref.log_likelihood, rtol=1e-6, atol=1e-6)
     torch.testing.assert_close(got.transition_counts.double(), ref.transition_counts,
                                rtol=1e-5, atol=1e-6)
+
+
+def test_candidate_policies_score_the_same_on_sparse_and_dense_evidence():
+    """policy_log_likelihoods (EM's polishing) on sparse evidence: one compiled pass
+    per policy, equal to the batched dense path; an impossible policy scores -inf."""
+    env = models.GridWorld(4, 5, walls=[(1, 1)])
+    model = models.PolicyRecognition(env, models.ExactObservation(env))
+    truth = torch.randint(0, 4, (env.n_states,), generator=torch.Generator().manual_seed(5))
+    demos = model.simulate(truth, 3, 7, seed=6)
+    policies = torch.stack([truth] + [torch.randint(0, 4, (env.n_states,), generator=g)
+                                      for g in [torch.Generator().manual_seed(k)
+                                                for k in range(4)]])
+    sparse = policy_log_likelihoods(model, demos, policies)
+    dense = policy_log_likelihoods(model, demos, policies,
+                                   log_obs=model.observation_log_likelihood(demos))
+    assert math.isfinite(float(sparse[0]))
+    assert (sparse[1:] == -INF).any()  # exact observations: most random policies are impossible
+    finite = torch.isfinite(dense)
+    assert torch.equal(torch.isfinite(sparse), finite)
+    torch.testing.assert_close(sparse[finite], dense[finite], rtol=1e-12, atol=1e-9)
+
+
+def test_em_polishes_on_sparse_evidence():
+    """Polishing is priced by the sparse pass (K S a step, not S^2), so it runs on a 10x10
+    grid with 20 x 50 steps; it never lowers the objective."""
+    env = models.GridWorld(10, 10, slip=0.1)
+    model = models.PolicyRecognition(env, models.NeighborNoise(env, 0.8))
+    truth = torch.randint(0, 4, (env.n_states,), generator=torch.Generator().manual_seed(0))
+    demos = model.simulate(truth, 20, 50, seed=0)
+    plain = inference.em(model, demos, polish=False)
+    polished = inference.em(model, demos)
+    assert polished.log_posterior >= plain.log_posterior
+    assert polished.log_likelihood == pytest.approx(
+        float(model.log_likelihood(demos, polished.policy).sum()), rel=1e-12)

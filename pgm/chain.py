@@ -141,6 +141,23 @@ def _prepare(log_init, log_trans, log_obs, lengths) -> _Chain:
     if B == 0 or T == 0 or S == 0:
         raise ModelError(f"log_obs has an empty axis: shape (B, T, S) = {(B, T, S)}")
     dtype = log_obs.dtype
+    log_init, log_trans, init, init_shift, trans, trans_shift = _potentials(
+        log_init, log_trans, B, T, S, dtype)
+    log_potentials(log_obs, "log_obs", T)
+    lengths = _lengths(lengths, B, T, log_obs.device)
+    mask = torch.arange(T, device=log_obs.device) < lengths[:, None]
+    if not bool(mask.all()):
+        log_obs = torch.where(mask[..., None], log_obs, torch.zeros((), dtype=dtype))
+    emis, emis_shift = _shifted_exp(log_obs, (-1,))
+    return _Chain(init=init, init_shift=init_shift, trans=trans, trans_shift=trans_shift,
+                  emis=emis, emis_shift=emis_shift[..., 0], mask=mask, lengths=lengths,
+                  log_init=log_init, log_trans=log_trans, log_obs=log_obs,
+                  ids=torch.arange(B, device=log_obs.device))
+
+
+def _potentials(log_init, log_trans, B: int, T: int, S: int, dtype: torch.dtype):
+    """Validated log_init (B, S) and log_trans in ``dtype``, and their shifted exponentials:
+    (log_init, log_trans, init, init_shift (B,), trans, trans_shift (() or (B,)))."""
     log_init = _as_float(log_init, "log_init").to(dtype)
     sparse = isinstance(log_trans, RowSparse)
     if sparse:
@@ -158,26 +175,15 @@ def _prepare(log_init, log_trans, log_obs, lengths) -> _Chain:
     if not sparse and log_trans.shape not in ((S, S), (B, S, S)):
         raise ModelError(f"log_trans must have shape (S, S) or (B, S, S) with S = {S}, B = {B}, "
                          f"got {tuple(log_trans.shape)}")
-    trans_values = log_trans.values if sparse else log_trans
-    for name, x in (("log_init", log_init), ("log_trans", trans_values), ("log_obs", log_obs)):
-        log_potentials(x, name, T)
-
-    lengths = _lengths(lengths, B, T, log_obs.device)
-    mask = torch.arange(T, device=log_obs.device) < lengths[:, None]
-    if not bool(mask.all()):
-        log_obs = torch.where(mask[..., None], log_obs, torch.zeros((), dtype=dtype))
-
+    log_potentials(log_init, "log_init", T)
+    log_potentials(log_trans.values if sparse else log_trans, "log_trans", T)
     init, init_shift = _shifted_exp(log_init, (-1,))
     if sparse:
         values, trans_shift = _shifted_exp(log_trans.values.unsqueeze(0), (-2, -1))
         trans, trans_shift = log_trans.with_values(values[0]), trans_shift[0]
     else:
         trans, trans_shift = _shifted_exp(log_trans, (-2, -1))
-    emis, emis_shift = _shifted_exp(log_obs, (-1,))
-    return _Chain(init=init, init_shift=init_shift[..., 0], trans=trans,
-                  trans_shift=trans_shift[..., 0, 0], emis=emis, emis_shift=emis_shift[..., 0],
-                  mask=mask, lengths=lengths, log_init=log_init, log_trans=log_trans,
-                  log_obs=log_obs, ids=torch.arange(B, device=log_obs.device))
+    return log_init, log_trans, init, init_shift[..., 0], trans, trans_shift[..., 0, 0]
 
 
 _BATCH_FIELDS = ("init", "init_shift", "emis", "emis_shift", "mask", "lengths", "log_init",
@@ -423,8 +429,7 @@ def _posterior(chain: _Chain) -> Posterior:
         fast = _scaled_posterior(_rows(chain, safe), alpha[safe], scale[safe])
         ll[safe], gamma[safe] = fast.log_likelihood, fast.state_marginals
         initial = initial + fast.initial_counts
-        counts = counts.with_values(counts.values + fast.transition_counts.values) \
-            if chain.sparse else counts + fast.transition_counts
+        counts = _add_counts(counts, fast.transition_counts)
     return Posterior(log_likelihood=ll, state_marginals=gamma, transition_counts=counts,
                      initial_counts=initial)
 
@@ -485,8 +490,20 @@ def expected_counts(log_init, log_trans, log_obs, lengths=None) -> Counts:
     """
     if isinstance(log_obs, SparseEvidence):
         return _sparse_statistics(log_init, log_trans, log_obs, lengths, True, True)
-    post = forward_backward(log_init, log_trans, log_obs, lengths)
+    return _dense_statistics(_prepare(log_init, log_trans, log_obs, lengths), True, True)
+
+
+def _dense_statistics(chain: _Chain, counts: bool, strict: bool) -> Counts:
+    """log p(y_b) and, if ``counts``, the counts (else None) on prepared potentials."""
+    if not counts:
+        return Counts(_chain_log_likelihood(chain, strict), None, None)
+    post = _posterior(chain)
     return Counts(post.log_likelihood, post.transition_counts, post.initial_counts)
+
+
+def _add_counts(a: Tensor | RowSparse, b: Tensor | RowSparse) -> Tensor | RowSparse:
+    """The sum of two transition-count tables (dense, or RowSparse on one pattern)."""
+    return a.with_values(a.values + b.values) if isinstance(a, RowSparse) else a + b
 
 
 def _sparse_statistics(log_init, log_trans, evidence: SparseEvidence, lengths, counts: bool,
@@ -494,45 +511,35 @@ def _sparse_statistics(log_init, log_trans, evidence: SparseEvidence, lengths, c
     """log p(y_b) and, if ``counts``, the counts (else None) on sparse evidence by the compiled
     pass; trajectories whose step normalisers underflow are redone on their dense evidence."""
     if not (COMPILED and kernels.usable(evidence.values)):
-        chain = _prepare(log_init, log_trans, evidence.dense(), lengths)
-        if not counts:
-            return Counts(_chain_log_likelihood(chain, strict), None, None)
-        post = _posterior(chain)
-        return Counts(post.log_likelihood, post.transition_counts, post.initial_counts)
+        return _dense_statistics(_prepare(log_init, log_trans, evidence.dense(), lengths),
+                                 counts, strict)
     B, T, S = evidence.shape
     dtype = evidence.values.dtype
-    # validates and exponentiates log_init and log_trans (a one-step stand-in for log_obs,
-    # so their magnitude bound is checked again for T steps)
-    head = _prepare(log_init, log_trans, torch.zeros(B, 1, S, dtype=dtype), None)
-    log_potentials(head.log_init, "log_init", T)
-    log_potentials(head.log_trans.values if head.sparse else head.log_trans, "log_trans", T)
+    log_init, log_trans, init, init_shift, trans, trans_shift = _potentials(
+        log_init, log_trans, B, T, S, dtype)
     lengths = _lengths(lengths, B, T, torch.device("cpu"))
     ev_shift = evidence.values.amax(-1)
     ev_shift = torch.where(torch.isfinite(ev_shift), ev_shift, torch.zeros_like(ev_shift))
     ev_values = torch.exp(evidence.values - ev_shift[:, None])
     tiny = torch.finfo(dtype).tiny ** 0.9  # as in _unsafe
     log_scale, unsafe, n, n0 = kernels.evidence_pass(
-        head.init, head.trans, evidence.index, ev_values, evidence.symbols, lengths, tiny,
-        counts)
+        init, trans, evidence.index, ev_values, evidence.symbols, lengths, tiny, counts)
     valid = (torch.arange(T) < lengths[:, None]) & (evidence.symbols >= 0)
     shifts = torch.where(valid, ev_shift[evidence.symbols.clamp(min=0)], 0.0).double().sum(-1)
-    ll = (log_scale + shifts + head.init_shift.double()
-          + head.trans_shift.double() * (lengths - 1).double())
-    if counts and head.sparse:
-        n = head.trans.with_values(n)
+    ll = (log_scale + shifts + init_shift.double()
+          + trans_shift.double() * (lengths - 1).double())
+    sparse = isinstance(trans, RowSparse)
+    if counts and sparse:
+        n = trans.with_values(n)
     if unsafe.any():
         rows = unsafe.nonzero()[:, 0]
-        sub = _prepare(head.log_init[rows], head.log_trans[rows] if head.batched_trans
-                       else head.log_trans, evidence.rows(rows).dense(), lengths[rows])
-        sub = replace(sub, ids=rows)
+        batched = not sparse and trans.dim() == 3
+        sub = _prepare(log_init[rows], log_trans[rows] if batched else log_trans,
+                       evidence.rows(rows).dense(), lengths[rows])
+        slow = _dense_statistics(replace(sub, ids=rows), counts, strict)
+        ll[rows] = slow.log_likelihood
         if counts:
-            slow = _posterior(sub)
-            ll[rows] = slow.log_likelihood
-            n0 = n0 + slow.initial_counts
-            n = n.with_values(n.values + slow.transition_counts.values) if head.sparse \
-                else n + slow.transition_counts
-        else:
-            ll[rows] = _chain_log_likelihood(sub, strict)
+            n, n0 = _add_counts(n, slow.transition_counts), n0 + slow.initial_counts
     return Counts(ll, n, n0)
 
 

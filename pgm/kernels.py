@@ -36,29 +36,30 @@ KIND_SHARED, KIND_BATCHED, KIND_SPARSE = 0, 1, 2
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _add_row(a, s, out, kind, mat, m, index, values):
+    """out += a * (row s of the transition matrix: of ``mat[m]``, or the row-sparse one)."""
+    if kind == KIND_SPARSE:
+        for k in range(index.shape[1]):
+            out[index[s, k]] += a * values[s, k]
+    else:
+        for j in range(out.shape[0]):
+            out[j] += a * mat[m, s, j]
+
+
 @_jit
 def _times(x, out, kind, mat, index, values, forward):
     """out = x @ M (``forward``) or out = (M @ x^T)^T (backward), per trajectory; (B, S)."""
     B, S = x.shape
     if kind == KIND_SHARED:
         np.dot(x, mat[0], out)
-    elif kind == KIND_BATCHED:  # row by row, skipping states of zero mass
+    elif forward or kind == KIND_BATCHED:  # rows of zero mass skipped; the backward pass
+        # gets batched matrices transposed, so out = x @ M serves it too
         out[:] = 0.0
         for b in range(B):
             for i in range(S):
-                xi = x[b, i]
-                if xi != 0.0:
-                    for j in range(S):
-                        out[b, j] += xi * mat[b, i, j]
-    elif forward:
-        K = index.shape[1]
-        out[:] = 0.0
-        for b in range(B):
-            for i in range(S):
-                xi = x[b, i]
-                if xi != 0.0:
-                    for k in range(K):
-                        out[b, index[i, k]] += xi * values[i, k]
+                if x[b, i] != 0.0:
+                    _add_row(x[b, i], i, out[b], kind, mat, b, index, values)
     else:
         K = index.shape[1]
         for b in range(B):
@@ -225,13 +226,7 @@ def _evidence_pass(init, symbols, lengths, ev_index, ev_values, kind, mat, index
                     a = alpha[off[t - 1] + k]
                     if a == 0.0:
                         continue
-                    s = _slots(yp, ev_index, k)
-                    if kind == KIND_SPARSE:
-                        for kk in range(index.shape[1]):
-                            tmp[index[s, kk]] += a * values[s, kk]
-                    else:
-                        for j in range(S):
-                            tmp[j] += a * mat[m, s, j]
+                    _add_row(a, _slots(yp, ev_index, k), tmp, kind, mat, m, index, values)
             c = 0.0
             for k in range(width):
                 s = _slots(y, ev_index, k)

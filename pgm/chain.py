@@ -253,10 +253,28 @@ def _unsafe(chain: _Chain, scale: Tensor) -> Tensor:
 
     A step normaliser c_t below tiny^0.9 (~1e-277) means the mass now sits on states whose filtered
     probability was once near float underflow, so their rounding may matter; c_t = 0 may be an
-    impossible sequence or total underflow. Such trajectories are redone in log space.
+    impossible sequence or total underflow. So are trajectories whose initial or transition
+    potentials lost entries to underflow (:func:`_lost_potentials`).
     """
     tiny = torch.finfo(scale.dtype).tiny ** 0.9
-    return (~(scale >= tiny) | ~torch.isfinite(scale)).any(-1)
+    return ((~(scale >= tiny) | ~torch.isfinite(scale)).any(-1)
+            | _lost_potentials(chain.init, chain.log_init, chain.trans, chain.log_trans))
+
+
+def _lost_potentials(init: Tensor, log_init: Tensor, trans: Tensor | RowSparse,
+                     log_trans: Tensor | RowSparse) -> Tensor:
+    """(B,) bool: trajectories with a finite initial (B, S) or transition ((S, S), (B, S, S)
+    or RowSparse) log potential more than ~708 nats (float64; ~87 in float32) below its
+    maximum, so that its exponential is subnormal or zero: the scaled recursion would drop a
+    move that later steps can make decisive (all other paths shrinking as fast)."""
+    def lost(x, log_x):
+        return (x < torch.finfo(x.dtype).tiny) & torch.isfinite(log_x)
+
+    if isinstance(trans, RowSparse):
+        trans, log_trans = trans.values, log_trans.values
+    bad = lost(trans, log_trans)
+    bad = bad.flatten(1).any(-1) if trans.dim() == 3 else bad.any()
+    return lost(init, log_init).any(-1) | bad
 
 
 def _log_likelihood(chain: _Chain, scale: Tensor) -> Tensor:
@@ -285,16 +303,47 @@ def _backward(chain: _Chain, scale: Tensor) -> Tensor:
     return beta
 
 
-def _scaled_posterior(chain: _Chain, alpha: Tensor, scale: Tensor) -> Posterior:
-    # gamma = alpha beta, and the weights w_t = e_t beta_t / c_t of step t in the pairwise
-    # marginals (zero past the length), so that p(s_t = i, s_t+1 = j) = alpha_t[i] P[i, j] w_t+1[j]
+def _smoothed(chain: _Chain, alpha: Tensor, scale: Tensor) -> tuple[Tensor, Tensor]:
+    """gamma = alpha beta (B, T, S), and the weights w_t = e_t beta_t / c_t (B, T - 1, S) of
+    steps t >= 1 in the pairwise marginals (zero past the length), so that
+    p(s_t = i, s_t+1 = j | y) = alpha_t[i] P[i, j] w_t+1[j]."""
     if _compiled(chain):
         gamma, w = kernels.backward(chain.trans, chain.emis, scale, alpha, chain.lengths)
     else:
         beta = _backward(chain, scale)
         gamma = alpha * beta * chain.mask[..., None]
         w = chain.emis * beta / scale[..., None] * chain.mask[..., None]
-    w = w[:, 1:]
+    return gamma, w[:, 1:]
+
+
+def _in_range(w: Tensor, shape: tuple[int, int, int]) -> Tensor:
+    """(B,) bool: trajectories whose pairwise weights keep the counts finite.
+
+    w_t+1[j] is about 1 / (c_t c_t+1) where P[i, j] is tiny, so it can overflow although every
+    pair marginal alpha_t[i] P[i, j] w_t+1[j] is at most 1; the counts sum B T S products of
+    alpha <= 1, P <= 1 and w, so w <= finfo.max / (B T S) keeps them finite. Trajectories
+    beyond (or with non-finite w) are redone in log space.
+    """
+    if w.shape[1] == 0:
+        return torch.ones(w.shape[0], dtype=torch.bool, device=w.device)
+    B, T, S = shape
+    return w.flatten(1).amax(-1) <= torch.finfo(w.dtype).max / (B * T * S)
+
+
+def _fast_posterior(chain: _Chain, alpha: Tensor, scale: Tensor
+                    ) -> tuple[Posterior | None, Tensor]:
+    """The scaled posterior of the trajectories whose weights are in range (None if none is),
+    and the (B,) mask of those trajectories."""
+    gamma, w = _smoothed(chain, alpha, scale)
+    ok = _in_range(w, chain.shape)
+    if not ok.all():
+        chain, alpha, scale, gamma, w = _rows(chain, ok), alpha[ok], scale[ok], gamma[ok], w[ok]
+    return (_scaled_posterior(chain, alpha, scale, gamma, w) if len(alpha) else None), ok
+
+
+def _scaled_posterior(chain: _Chain, alpha: Tensor, scale: Tensor, gamma: Tensor,
+                      w: Tensor) -> Posterior:
+    """The Posterior from the scaled messages (:func:`_smoothed`'s gamma and w)."""
     a = alpha[:, :-1]
     S = chain.shape[2]
     if chain.sparse:
@@ -417,16 +466,21 @@ def _posterior(chain: _Chain) -> Posterior:
     """forward_backward on prepared potentials."""
     alpha, scale = _forward(chain)
     unsafe = _unsafe(chain, scale)
+    fast = None
+    if not unsafe.all():
+        safe = ~unsafe
+        fast, ok = _fast_posterior(*((chain, alpha, scale) if not unsafe.any() else
+                                     (_rows(chain, safe), alpha[safe], scale[safe])))
+        unsafe[safe] = ~ok
     if not unsafe.any():
-        return _scaled_posterior(chain, alpha, scale)
+        return fast
     slow = _log_posterior(_rows(chain, unsafe))
     safe = ~unsafe
     ll = torch.empty(len(unsafe), dtype=torch.float64, device=alpha.device)
     gamma = torch.empty_like(alpha)
     ll[unsafe], gamma[unsafe] = slow.log_likelihood, slow.state_marginals
     counts, initial = slow.transition_counts, slow.initial_counts
-    if safe.any():
-        fast = _scaled_posterior(_rows(chain, safe), alpha[safe], scale[safe])
+    if fast is not None:
         ll[safe], gamma[safe] = fast.log_likelihood, fast.state_marginals
         initial = initial + fast.initial_counts
         counts = _add_counts(counts, fast.transition_counts)
@@ -522,10 +576,12 @@ def _sparse_statistics(log_init, log_trans, evidence: SparseEvidence, lengths, c
     ev_shift = torch.where(torch.isfinite(ev_shift), ev_shift, torch.zeros_like(ev_shift))
     ev_values = torch.exp(evidence.values - ev_shift[:, None])
     tiny = torch.finfo(dtype).tiny ** 0.9  # as in _unsafe
-    log_scale, unsafe, n, n0 = kernels.evidence_pass(
-        init, trans, evidence.index, ev_values, evidence.symbols, lengths, tiny, counts)
     valid = (torch.arange(T) < lengths[:, None]) & (evidence.symbols >= 0)
-    shifts = torch.where(valid, ev_shift[evidence.symbols.clamp(min=0)], 0.0).double().sum(-1)
+    symbols = evidence.symbols.clamp(min=0)
+    log_scale, unsafe, n, n0 = kernels.evidence_pass(
+        init, trans, evidence.index, ev_values, evidence.symbols, lengths, tiny, counts,
+        _lost_potentials(init, log_init, trans, log_trans))  # as in _unsafe
+    shifts = torch.where(valid, ev_shift[symbols], 0.0).double().sum(-1)
     ll = (log_scale + shifts + init_shift.double()
           + trans_shift.double() * (lengths - 1).double())
     sparse = isinstance(trans, RowSparse)

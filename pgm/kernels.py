@@ -190,7 +190,7 @@ def _slots(symbol, ev_index, k):
 
 @_jit
 def _evidence_pass(init, symbols, lengths, ev_index, ev_values, kind, mat, index, values,
-                   tiny, counts, init_counts, log_scale, unsafe):
+                   tiny, limit, counts, init_counts, log_scale, unsafe):
     """Scaled forward(-backward) per trajectory on the states each observation allows.
 
     Step t of trajectory b has the slots of ``ev_index[symbols[b, t]]`` (K of them, with
@@ -198,7 +198,10 @@ def _evidence_pass(init, symbols, lengths, ev_index, ev_values, kind, mat, index
     kept on those slots only, so a step costs O(K K_P) for sparse transitions (K_P successors
     per state) and O(K S) for dense ones. Writes log_scale[b] = sum_t log c_t; sets unsafe[b]
     (and stops that trajectory) when some c_t < tiny. If ``counts`` is not empty, adds the
-    pairwise counts (on the slots of ``index`` when sparse, else (S, S)) and initial counts.
+    pairwise counts (on the slots of ``index`` when sparse, else (S, S)) and initial counts,
+    after a first backward pass without them has found every pairwise weight w <= ``limit``
+    (else unsafe[b] too: w ~ 1 / (c_t c_t+1) can overflow where P[i, j] is tiny).
+    Trajectories marked in ``unsafe`` on entry are skipped (log_scale left 0).
     """
     B, T = symbols.shape
     S = init.shape[1]
@@ -208,6 +211,8 @@ def _evidence_pass(init, symbols, lengths, ev_index, ev_values, kind, mat, index
     beta_next = np.empty(S, dtype=init.dtype)
     beta_cur = np.empty(S, dtype=init.dtype)
     for b in range(B):
+        if unsafe[b]:
+            continue
         L = lengths[b]
         off = np.empty(L + 1, dtype=np.int64)
         off[0] = 0
@@ -255,43 +260,73 @@ def _evidence_pass(init, symbols, lengths, ev_index, ev_values, kind, mat, index
         log_scale[b] = total
         if unsafe[b] or not want:
             continue
-        # backward: beta on the slots of step t, from w_{t+1} = e beta_{t+1} / c_{t+1} in tmp
-        for k in range(off[L] - off[L - 1]):
-            beta_next[k] = 1.0
-        for t in range(L - 2, -1, -1):
-            y, yn = symbols[b, t], symbols[b, t + 1]
-            inv = 1.0 / scale[t + 1]
-            for k in range(off[t + 2] - off[t + 1]):
-                e = 1.0 if yn < 0 else ev_values[yn, k]
-                tmp[_slots(yn, ev_index, k)] += e * beta_next[k] * inv
-            for k in range(off[t + 1] - off[t]):
-                a = alpha[off[t] + k]
-                if a == 0.0:
-                    beta_cur[k] = 0.0
-                    continue
-                s = _slots(y, ev_index, k)
-                acc = 0.0
-                if kind == KIND_SPARSE:
-                    for kk in range(index.shape[1]):
-                        v = values[s, kk] * tmp[index[s, kk]]
-                        acc += v
+        # the counts only once the whole backward pass is known to stay in range
+        if _evidence_backward(symbols[b], L, off, alpha, scale, ev_index, ev_values, kind, mat,
+                              m, index, values, limit, tmp, beta_next, beta_cur, counts[:0],
+                              init_counts):
+            _evidence_backward(symbols[b], L, off, alpha, scale, ev_index, ev_values, kind, mat,
+                               m, index, values, limit, tmp, beta_next, beta_cur, counts,
+                               init_counts)
+        else:
+            unsafe[b] = True
+
+
+@_jit
+def _evidence_backward(symbols, L, off, alpha, scale, ev_index, ev_values, kind, mat, m, index,
+                       values, limit, tmp, beta_next, beta_cur, counts, init_counts):
+    """One trajectory's backward pass on its slots (see ``_evidence_pass``): beta_t on the
+    slots of step t from w_t+1 = e beta_t+1 / c_t+1, scattered into ``tmp`` (left zero).
+
+    Adds the pairwise and initial counts if ``counts`` is not empty. Returns False, adding
+    nothing more, as soon as some w exceeds ``limit`` (or is not finite).
+    """
+    want = counts.shape[0] > 0
+    S = tmp.shape[0]
+    for k in range(off[L] - off[L - 1]):
+        beta_next[k] = 1.0
+    for t in range(L - 2, -1, -1):
+        y, yn = symbols[t], symbols[t + 1]
+        inv = 1.0 / scale[t + 1]
+        width = off[t + 2] - off[t + 1]
+        for k in range(width):
+            e = 1.0 if yn < 0 else ev_values[yn, k]
+            v = e * beta_next[k] * inv
+            if not v <= limit:
+                for kk in range(width):
+                    tmp[_slots(yn, ev_index, kk)] = 0.0
+                return False
+            tmp[_slots(yn, ev_index, k)] += v
+        for k in range(off[t + 1] - off[t]):
+            a = alpha[off[t] + k]
+            if a == 0.0:
+                beta_cur[k] = 0.0
+                continue
+            s = _slots(y, ev_index, k)
+            acc = 0.0
+            if kind == KIND_SPARSE:
+                for kk in range(index.shape[1]):
+                    v = values[s, kk] * tmp[index[s, kk]]
+                    acc += v
+                    if want:
                         counts[s, kk] += a * v
-                else:
-                    for j in range(S):
-                        v = mat[m, s, j] * tmp[j]
-                        acc += v
+            else:
+                for j in range(S):
+                    v = mat[m, s, j] * tmp[j]
+                    acc += v
+                    if want:
                         counts[s, j] += a * v
-                beta_cur[k] = acc
-            for k in range(off[t + 2] - off[t + 1]):
-                tmp[_slots(yn, ev_index, k)] = 0.0
-            beta_next, beta_cur = beta_cur, beta_next
-        y0 = symbols[b, 0]
+            beta_cur[k] = acc
+        for k in range(width):
+            tmp[_slots(yn, ev_index, k)] = 0.0
+        beta_next, beta_cur = beta_cur, beta_next
+    if want:
         for k in range(off[1]):
-            init_counts[_slots(y0, ev_index, k)] += alpha[k] * beta_next[k]
+            init_counts[_slots(symbols[0], ev_index, k)] += alpha[k] * beta_next[k]
+    return True
 
 
 def evidence_pass(init: Tensor, trans: Tensor | RowSparse, ev_index: Tensor, ev_values: Tensor,
-                  symbols: Tensor, lengths: Tensor, tiny: float, counts: bool
+                  symbols: Tensor, lengths: Tensor, tiny: float, counts: bool, skip: Tensor
                   ) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
     """The scaled recursions on sparse evidence (see ``_evidence_pass``).
 
@@ -300,12 +335,14 @@ def evidence_pass(init: Tensor, trans: Tensor | RowSparse, ev_index: Tensor, ev_
         ev_index, ev_values: (Y, K) the states each symbol allows and exp(log p(y | s) - shift).
         symbols: (B, T) int64, -1 where missing; lengths (B,).
         tiny: the smallest safe step normaliser.
-        counts: also run the backward pass and return the counts.
+        counts: also run the backward pass and return the counts (pairwise weights are
+            kept below finfo.max / S, so that a backward sum over S states cannot overflow).
+        skip: (B,) bool trajectories known to be unsafe already: left out of the counts.
 
     Returns:
-        sum_t log c_t (B,) float64, unsafe (B,) bool, the transition counts (S, K) on
-        ``trans``'s slots or (S, S) (the products with P included) and the initial counts
-        (S,), or ``None`` twice.
+        sum_t log c_t (B,) float64, unsafe (B,) bool (the trajectories left out of the
+        counts), the transition counts (S, K) on ``trans``'s slots or (S, S) (the products
+        with P included) and the initial counts (S,), or ``None`` twice.
     """
     B, S = init.shape
     dtype = init.dtype
@@ -314,9 +351,10 @@ def evidence_pass(init: Tensor, trans: Tensor | RowSparse, ev_index: Tensor, ev_
     n = torch.zeros((S if counts else 0, width), dtype=dtype)
     n0 = torch.zeros(S if counts else 0, dtype=dtype)
     log_scale = torch.zeros(B, dtype=torch.float64)  # summed in float64 whatever the dtype
-    unsafe = torch.zeros(B, dtype=torch.bool)
+    unsafe = skip.clone()
     _evidence_pass(init.contiguous().numpy(), symbols.contiguous().numpy(),
                    lengths.contiguous().numpy(), ev_index.contiguous().numpy(),
-                   ev_values.contiguous().numpy(), kind, mat, index, values, tiny, n.numpy(),
-                   n0.numpy(), log_scale.numpy(), unsafe.numpy())
+                   ev_values.contiguous().numpy(), kind, mat, index, values, tiny,
+                   torch.finfo(dtype).max / S, n.numpy(), n0.numpy(), log_scale.numpy(),
+                   unsafe.numpy())
     return log_scale, unsafe, (n if counts else None), (n0 if counts else None)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["BruteForce", "brute_force_chain", "path_log_weight", "random_chain",
-           "torch_log_forward"]
+           "tiny_moves_chain", "torch_log_forward"]
 
 NEG_INF = -np.inf
 
@@ -257,3 +257,23 @@ def random_chain(rng: np.random.Generator, B: int, T: int, S: int, *, batched_tr
     f64 = torch.float64
     return (torch.tensor(log_init, dtype=f64), torch.tensor(log_trans, dtype=f64),
             torch.tensor(log_obs, dtype=f64), torch.tensor(lengths, dtype=torch.long))
+
+
+def tiny_moves_chain(gap: float):
+    """A chain whose moves 1 -> 1 and 1 -> 2 have probabilities e^-gap and e^-2 gap (found by
+    the fuzzer at gap = 355): every step normaliser is ~e^-gap, well inside float range, but
+    the scaled pairwise weight of 1 -> 2, ~1 / (c_t c_t+1), reaches 1e308 and beyond while its
+    pair marginal is 1/2. Returns (log_init (3,), log_trans (3, 3), log_obs (3, 4, 3)) with
+    log_obs 0 on the allowed states and -inf elsewhere."""
+    import torch
+
+    f64 = torch.float64
+    allowed = [[[1], [1], [1, 2], [1, 2]], [[0, 1, 2], [0, 1, 2], [1, 2], [0, 1]],
+               [[0, 1], [1], [0, 1, 2], [1, 2]]]
+    log_obs = torch.full((3, 4, 3), NEG_INF, dtype=f64)
+    for b, steps in enumerate(allowed):
+        for t, states in enumerate(steps):
+            log_obs[b, t, states] = 0.0
+    log_trans = torch.tensor([[0.0, 0.0, NEG_INF], [NEG_INF, -gap, -2 * gap],
+                              [0.0, 0.0, NEG_INF]], dtype=f64)
+    return torch.zeros(3, dtype=f64), log_trans, log_obs

@@ -19,9 +19,21 @@ import pgm
 from pgm import ModelError
 
 try:  # tests/ is a rootdir package in some layouts, a plain directory on sys.path in others
-    from tests.oracles import brute_force_chain, path_log_weight, random_chain, torch_log_forward
+    from tests.oracles import (
+        brute_force_chain,
+        path_log_weight,
+        random_chain,
+        tiny_moves_chain,
+        torch_log_forward,
+    )
 except ImportError:  # pragma: no cover
-    from oracles import brute_force_chain, path_log_weight, random_chain, torch_log_forward
+    from oracles import (
+        brute_force_chain,
+        path_log_weight,
+        random_chain,
+        tiny_moves_chain,
+        torch_log_forward,
+    )
 
 #: every test runs with the compiled and with the torch step loops of pgm.chain
 pytestmark = pytest.mark.usefixtures("chain_loops")
@@ -616,6 +628,21 @@ def test_rare_forced_state_gap_800_is_possible():
     close(post.state_marginals, [[[0.0, 1.0], [0.0, 1.0]]])
     samples = pgm.sample_paths(*args, num_samples=5, generator=torch.Generator().manual_seed(0))
     assert (samples == 1).all()
+
+
+@pytest.mark.parametrize("gap", [355.0, 368.0])
+def test_overflowing_pairwise_weights_are_redone_in_log_space(gap):
+    """Normalisers ~e^-gap are safe, but the scaled weight of a move of probability e^-2 gap is
+    ~1 / (c_t c_t+1): 1e308 (inf once multiplied out) at 355, beyond float64 at 368 (found by
+    the fuzzer as inf / NaN counts)."""
+    log_init, log_trans, log_obs = tiny_moves_chain(gap)
+    post = pgm.forward_backward(log_init, log_trans, log_obs)
+    bf = brute_force_chain(log_init, log_trans, log_obs)
+    np.testing.assert_allclose(post.transition_counts.numpy(), bf.transition_counts,
+                               rtol=RTOL, atol=ATOL)
+    np.testing.assert_allclose(post.state_marginals.numpy(), bf.state_marginals, rtol=RTOL,
+                               atol=ATOL)
+    np.testing.assert_allclose(post.log_likelihood.numpy(), bf.log_likelihood, rtol=RTOL)
 
 
 def test_log_space_fallback_mixes_with_fast_rows():

@@ -18,9 +18,9 @@ from inference.scoring import policy_log_likelihoods
 from pgm import ModelError, SparseEvidence
 
 try:  # tests/ is a rootdir package in some layouts, a plain directory on sys.path in others
-    from tests.oracles import brute_force_chain
+    from tests.oracles import brute_force_chain, tiny_moves_chain
 except ImportError:  # pragma: no cover
-    from oracles import brute_force_chain
+    from oracles import brute_force_chain, tiny_moves_chain
 
 #: every test runs with the compiled and with the torch step loops of pgm.chain
 pytestmark = pytest.mark.usefixtures("chain_loops")
@@ -118,6 +118,26 @@ def test_huge_dynamic_range_is_redone_in_log_space():
                                    atol=1e-12)
         checked += 1
     assert checked >= 3
+
+
+@pytest.mark.parametrize("gap", [355.0, 368.0])
+def test_overflowing_pairwise_weights_are_redone_in_log_space(gap):
+    """The sparse pass checks its pairwise weights before it adds a trajectory's counts: at
+    gap 368 they leave float64 (the counts were inf before)."""
+    log_init, log_trans, log_obs = tiny_moves_chain(gap)
+    allowed = torch.isfinite(log_obs)
+    patterns, symbols = torch.unique(allowed.flatten(0, 1), dim=0, return_inverse=True)
+    index = torch.stack([torch.cat([p.nonzero()[:, 0], p.nonzero()[:1, 0].repeat(3)])[:3]
+                         for p in patterns])
+    values = torch.stack([torch.where(torch.arange(3) < p.sum(), 0.0, -INF) for p in patterns])
+    ev = SparseEvidence(index, values.double(), symbols.reshape(3, 4), 3)
+    assert torch.equal(ev.dense(), log_obs)
+    got = pgm.expected_counts(log_init, log_trans, ev)
+    bf = brute_force_chain(log_init, log_trans, log_obs)
+    torch.testing.assert_close(got.transition_counts, torch.as_tensor(bf.transition_counts),
+                               rtol=1e-9, atol=1e-11)
+    torch.testing.assert_close(got.log_likelihood, torch.as_tensor(bf.log_likelihood),
+                               rtol=1e-9, atol=0)
 
 
 def test_impossible_data_name_the_same_trajectory_and_step():

@@ -1,9 +1,10 @@
-"""Estimators built on pgm: EM and MAP-EM, exhaustive enumeration, metrics."""
+"""Estimators built on pgm through the model protocol: EM and MAP-EM, exhaustive enumeration,
+hyperparameter selection, metrics, and one path to save and load every result."""
 
 from .brute_force import BruteForceResult, brute_force
 from .em import EMResult, em, expected_counts
 from .metrics import policy_accuracy
-from .results import FitRecord, load_fit, save_fit
+from .results import FitRecord, Loaded, load, load_fit, save, save_fit
 from .selection import (
     SelectionResult,
     cross_validate,
@@ -13,7 +14,7 @@ from .selection import (
     trajectory_folds,
 )
 
-__all__ = ["BruteForceResult", "EMResult", "FitRecord", "SelectionResult", "brute_force",
-           "cross_validate", "em", "expected_counts", "fit_with_selection",
-           "held_out_log_likelihood", "load_fit", "policy_accuracy", "save_fit",
+__all__ = ["BruteForceResult", "EMResult", "FitRecord", "Loaded", "SelectionResult",
+           "brute_force", "cross_validate", "em", "expected_counts", "fit_with_selection",
+           "held_out_log_likelihood", "load", "load_fit", "policy_accuracy", "save", "save_fit",
            "score_trajectories", "trajectory_folds"]

@@ -25,10 +25,9 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-import pgm
 from models.demonstrations import Demonstrations
 from models.priors import Prior
-from models.recognition import PolicyRecognition
+from models.protocol import PolicyModel
 from pgm.errors import ImpossibleData, ModelError
 
 from .em import EMResult, em
@@ -146,19 +145,19 @@ def trajectory_folds(n_trajectories: int, n_folds: int, seed: int | None = None)
     return [sorted(int(i) for i in part) for part in np.array_split(order, k)]
 
 
-def score_trajectories(model: PolicyRecognition, demos: Demonstrations, policy) -> Tensor:
-    """(B,) ``log p(y_b | policy)`` by the fast engine; ``-inf`` for a trajectory impossible
-    under the policy (where :meth:`PolicyRecognition.log_likelihood` would raise
-    :class:`pgm.ImpossibleData` for the whole batch)."""
-    return pgm.log_likelihood(*model.potentials(demos, policy), impossible="-inf")
+def score_trajectories(model: PolicyModel, demos: Demonstrations, policy) -> Tensor:
+    """(B,) ``log p(y_b | policy)`` (``model.score``, on the model's own evidence choice);
+    ``-inf`` for a trajectory impossible under the policy (where ``model.log_likelihood`` would
+    raise :class:`pgm.ImpossibleData` for the whole batch)."""
+    return model.score(demos, torch.as_tensor(policy)[None])[0]
 
 
 def _held_out(model, train, test, prior, seed, em_kwargs) -> tuple[Tensor, EMResult]:
     fit = em(model, train, prior, seed=seed, **em_kwargs)
-    return score_trajectories(model, test, fit.policy), fit
+    return score_trajectories(fit.model, test, fit.policy), fit
 
 
-def held_out_log_likelihood(model: PolicyRecognition, train: Demonstrations,
+def held_out_log_likelihood(model: PolicyModel, train: Demonstrations,
                             test: Demonstrations, prior: Prior | None = None,
                             **em_kwargs) -> float:
     """Fit on ``train`` by :func:`inference.em` and return ``sum_b log p(test_b | pi_hat)``.
@@ -194,8 +193,8 @@ def _integer(value, name: str, low: int) -> int:
 
 
 def _check_selection_args(model, demos, make_prior, values, n_folds, seed, em_kwargs) -> list:
-    if not isinstance(model, PolicyRecognition):
-        raise ModelError(f"model must be a PolicyRecognition, got {type(model).__name__}")
+    if not isinstance(model, PolicyModel):
+        raise ModelError(f"model must implement models.PolicyModel, got {type(model).__name__}")
     if not isinstance(demos, Demonstrations):
         raise ModelError(f"demos must be Demonstrations, got {type(demos).__name__}")
     model.check(demos)
@@ -229,7 +228,7 @@ def _make(make_prior, value) -> Prior | None:
     return prior
 
 
-def cross_validate(model: PolicyRecognition, demos: Demonstrations,
+def cross_validate(model: PolicyModel, demos: Demonstrations,
                    make_prior: Callable[[object], Prior | None], values: Sequence, *,
                    n_folds: int = 5, seed: int | None = None, progress: bool = False,
                    **em_kwargs) -> SelectionResult:
@@ -292,7 +291,7 @@ def cross_validate(model: PolicyRecognition, demos: Demonstrations,
                            n_impossible=n_impossible, seconds=time.perf_counter() - start)
 
 
-def fit_with_selection(model: PolicyRecognition, demos: Demonstrations,
+def fit_with_selection(model: PolicyModel, demos: Demonstrations,
                        make_prior: Callable[[object], Prior | None], values: Sequence, *,
                        n_folds: int = 5, seed: int | None = None, progress: bool = False,
                        **em_kwargs) -> tuple[EMResult, SelectionResult]:

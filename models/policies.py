@@ -14,7 +14,7 @@ from torch import Tensor
 from pgm.checks import probability_table
 from pgm.errors import ModelError
 
-__all__ = ["action_probabilities", "is_deterministic", "policy_transitions",
+__all__ = ["action_probabilities", "as_policy", "is_deterministic", "policy_transitions",
            "policy_successor_probs"]
 
 
@@ -25,7 +25,7 @@ _NOT_REAL = {"O": "Python objects (None, mixed types or integers beyond int64)",
              "U": "strings", "S": "bytes", "c": "complex numbers"}
 
 
-def _as_policy(policy) -> Tensor:
+def as_policy(policy) -> Tensor:
     """``policy`` as a CPU tensor of bools, int64 or floats.
 
     Raises ModelError saying what the policy holds for None, strings, ragged nested lists,
@@ -54,7 +54,7 @@ def _as_policy(policy) -> Tensor:
 
 def is_deterministic(policy) -> bool:
     """True for an (S,) integer action assignment, False for an (S, A) probability table."""
-    policy = _as_policy(policy)
+    policy = as_policy(policy)
     return policy.dim() == 1 and not policy.is_floating_point()
 
 
@@ -64,7 +64,7 @@ def action_probabilities(policy, n_states: int, n_actions: int) -> Tensor:
     Raises ModelError naming the state for out-of-range actions or rows that are not
     distributions, and saying what the policy holds if it is not an array of real numbers.
     """
-    policy = _as_policy(policy)
+    policy = as_policy(policy)
     if policy.dim() == 1:
         if policy.is_floating_point() and (not torch.isfinite(policy).all()
                                            or (policy != policy.round()).any()):

@@ -29,10 +29,13 @@ from pgm.checks import probability_table
 from pgm.draws import categorical
 from pgm.errors import ModelError
 
+from .chains import ChainModel
 from .demonstrations import Demonstrations
 from .environments import Environment, environment_from_description
 from .observations import ObservationModel, observation_from_description
 from .policies import action_probabilities, policy_successor_probs, policy_transitions
+from .protocol import Statistics
+from .registry import build, register
 
 __all__ = ["Potentials", "PolicyRecognition", "model_from_description"]
 
@@ -55,7 +58,8 @@ class Potentials(NamedTuple):
     lengths: Tensor  # (B,)
 
 
-class PolicyRecognition:
+@register("model", "policy_recognition")
+class PolicyRecognition(ChainModel):
     """Hidden states, policy-driven actions and noisy observations in a known environment.
 
     Args:
@@ -95,8 +99,10 @@ class PolicyRecognition:
         return self.env.n_actions
 
     def with_initial(self, initial) -> PolicyRecognition:
-        """The same model with another initial distribution (S,)."""
-        return PolicyRecognition(self.env, self.observation, initial)
+        """The same model with another initial distribution (S,) (sharing the evidence cache)."""
+        model = PolicyRecognition(self.env, self.observation, initial)
+        model.__dict__["_evidence"] = self._evidence_cache()
+        return model
 
     def action_probabilities(self, policy) -> Tensor:
         """(S, A) ``p(a | s)`` of a deterministic (S,) or stochastic (S, A) policy."""
@@ -115,11 +121,7 @@ class PolicyRecognition:
     def chain_log_transitions(self, policy) -> Tensor | pgm.RowSparse:
         """log P_pi for the fast engine: dense (S, S), or a :class:`pgm.RowSparse` on the
         environment's successor table when :attr:`sparse`."""
-        probs = self.action_probabilities(policy)
-        if self.sparse:
-            index, succ = self.env.successor_table()
-            return pgm.RowSparse(index, policy_successor_probs(succ, probs).log())
-        return policy_transitions(self.env.transitions, probs).log()
+        return self.chain_transitions(self.action_probabilities(policy))
 
     def transition_matrix(self, policy) -> Tensor:
         """(S, S) state chain ``P_pi[s, s'] = sum_a pi[s, a] T[a, s, s']``."""
@@ -158,13 +160,77 @@ class PolicyRecognition:
         return Potentials(self.initial.log(), log_trans, self.observation_log_likelihood(demos),
                           demos.lengths)
 
-    def log_likelihood(self, demos: Demonstrations, policy) -> Tensor:
-        """(B,) ``log p(y_b | pi)`` by the fast engine (on sparse evidence when it pays)."""
-        evidence = self.sparse_evidence(demos)
-        if evidence is None:
-            return pgm.log_likelihood(*self.potentials(demos, policy))
-        return pgm.log_likelihood(self.initial.log(), self.chain_log_transitions(policy),
-                                  evidence, demos.lengths)
+    # ------------------------------------------------------------------ the hidden chain
+    @property
+    def n_hidden(self) -> int:
+        return self.n_states
+
+    def chain_evidence(self, demos: Demonstrations) -> Tensor:
+        return self.observation_log_likelihood(demos)
+
+    def sparse_chain_evidence(self, demos: Demonstrations) -> pgm.SparseEvidence | None:
+        return self.sparse_evidence(demos)
+
+    def chain_initial(self, table: Tensor) -> Tensor:
+        return self.initial.log()
+
+    def chain_transitions(self, table: Tensor) -> Tensor | pgm.RowSparse:
+        if self.sparse:
+            index, succ = self.env.successor_table()
+            return pgm.RowSparse(index, policy_successor_probs(succ, table).log())
+        return policy_transitions(self.env.transitions, table).log()
+
+    def chain_transitions_many(self, tables: Tensor) -> Tensor:
+        return torch.einsum("nsa,asj->nsj", tables, self.env.transitions).log()
+
+    def project(self, counts: pgm.Counts, table: Tensor) -> Statistics:
+        """Statistics from the chain's counts: ``N`` (S, K) on the successor table,
+        ``Q[s, a] = sum_k N[s, k] log T[a, s, k]`` and the expected action counts
+        ``C[s, a] = table[s, a] sum_k T[a, s, k] N[s, k] / T_table[s, k]``."""
+        index, succ = self.env.successor_table()
+        n = counts.transition_counts
+        n = n.values if isinstance(n, pgm.RowSparse) else \
+            n.gather(1, index) * (succ > 0).any(0)  # padding slots count nothing
+        t_w = policy_successor_probs(succ, table)  # (S, K)
+        ratio = torch.where(t_w > 0, n / t_w, torch.zeros_like(n))
+        action_counts = table * torch.einsum("ask,sk->sa", succ, ratio)
+        q = torch.xlogy(n.unsqueeze(0), succ).sum(-1).T
+        return Statistics(float(counts.log_likelihood.sum()), q, action_counts,
+                          {"transitions": n, "initial": counts.initial_counts})
+
+    def refit(self, stats: Statistics, *, learn_initial: bool = False) -> PolicyRecognition:
+        """With ``learn_initial``, the model whose initial distribution is the normalised
+        expected initial counts; else ``self``."""
+        if not learn_initial:
+            return self
+        n0 = stats.initial_counts
+        return self.with_initial(n0 / n0.sum())
+
+    def statistics(self, demos: Demonstrations, policy, *, engine: str = "chain") -> Statistics:
+        """The E-step by the fast engine (``engine="chain"``) or by TraceEnum on
+        :meth:`pyro_model` (``"enum"``: the counts are gradients of the exact log-likelihood
+        with respect to zero tilts on the initial state and on each transition)."""
+        if engine != "enum":
+            return super().statistics(demos, policy, engine=engine)
+        table = self.action_table(policy)
+        S = self.n_states
+        init_tilt = torch.zeros(S, dtype=torch.float64, requires_grad=True)
+        trans_tilt = torch.zeros(S, S, dtype=torch.float64, requires_grad=True)
+        ll = pgm.enum.log_likelihood(self.pyro_model, demos, table, initial_tilt=init_tilt,
+                                     transition_tilt=trans_tilt, max_plate_nesting=1)
+        if torch.isneginf(ll):
+            chain = self.log_likelihood(demos, table)  # raises ImpossibleData where it applies
+            raise ModelError(f"TraceEnum gives log-likelihood -inf under this policy, but the "
+                             f"chain engine finds the data possible (log-likelihood "
+                             f"{float(chain.sum()):.6g}): the enumeration underflowed; use "
+                             f"engine='chain'")
+        n0, n = torch.autograd.grad(ll, (init_tilt, trans_tilt), allow_unused=True,
+                                    materialize_grads=True)  # no transition when all T_b = 1
+        # the gradients carry round-off (~1e-17) where a count is exactly zero: impossible
+        # transitions must stay at zero, or log T = -inf would poison the M-step
+        n = n.clamp(min=0) * (self.transition_matrix(table) > 0)
+        n0 = n0.clamp(min=0) * (self.initial > 0)
+        return self.project(pgm.Counts(ll.detach().reshape(1), n, n0), table)
 
     def posterior(self, demos: Demonstrations, policy) -> pgm.Posterior:
         """Exact state posterior under ``policy`` by the fast engine."""
@@ -277,22 +343,28 @@ class PolicyRecognition:
     # ------------------------------------------------------------------ description
     def describe(self) -> dict:
         """A JSON-able description; :func:`model_from_description` rebuilds the model."""
-        return {"environment": self.env.describe(), "observation": self.observation.describe(),
-                "initial": self.initial.tolist()}
+        return {"kind": "policy_recognition", "environment": self.env.describe(),
+                "observation": self.observation.describe(), "initial": self.initial.tolist()}
+
+    @classmethod
+    def from_description(cls, description: dict) -> PolicyRecognition:
+        """The model of :meth:`describe` (ModelError naming a missing or bad part)."""
+        for key in ("environment", "observation"):
+            if key not in description:
+                raise ModelError(f"incomplete model description: missing the {key!r} key")
+        env = environment_from_description(description["environment"])
+        obs = observation_from_description(description["observation"], env)
+        return cls(env, obs, description.get("initial"))
 
     def __repr__(self) -> str:
         return (f"PolicyRecognition({self.env!r}, {type(self.observation).__name__}, "
                 f"S={self.n_states}, A={self.n_actions})")
 
 
-def model_from_description(description: dict) -> PolicyRecognition:
-    """Rebuild a :class:`PolicyRecognition` from :meth:`PolicyRecognition.describe`."""
+def model_from_description(description: dict):
+    """Rebuild a model from its ``describe()``: the registered model kind it names
+    (``"policy_recognition"`` when it names none, as in files written before kinds)."""
     if not isinstance(description, dict):
         raise ModelError(f"a model description must be a dict, got {description!r:.80}; use "
-                         f"PolicyRecognition.describe() to make one")
-    for key in ("environment", "observation"):
-        if key not in description:
-            raise ModelError(f"incomplete model description: missing the {key!r} key")
-    env = environment_from_description(description["environment"])
-    obs = observation_from_description(description["observation"], env)
-    return PolicyRecognition(env, obs, description.get("initial"))
+                         f"model.describe() to make one")
+    return build("model", {"kind": "policy_recognition", **description})

@@ -58,9 +58,9 @@ def test_demo_writes_plot_data_and_fit(tmp_path, capsys):
     walls, goal = demo_layout(4)
     assert isinstance(model.env, GridWorld) and list(map(tuple, fit["model"]["environment"]
                                                          ["walls"])) == walls
-    assert len(fit["policy"]) == model.n_states == 16 - len(walls)
-    assert fit["seed"] == 0 and fit["n_iter"] >= 1 and fit["seconds"] > 0
-    assert fit["history"] and fit["log_posterior"] <= fit["log_likelihood"]
+    assert len(fit["result"]["policy"]["data"]) == model.n_states == 16 - len(walls)
+    assert fit["result"]["seed"] == 0 and fit["result"]["n_iter"] >= 1 and fit["result"]["seconds"] > 0
+    assert fit["result"]["history"] and fit["result"]["log_posterior"] <= fit["result"]["log_likelihood"]
     assert fit["accuracy"]["visited"] >= 0.8
     assert fit["true_policy"] == experts.goal_policy(model.env, goal).tolist()
 
@@ -95,7 +95,7 @@ def test_simulate_then_fit_from_the_file_alone(tmp_path, capsys, suffix):
     fit = json.loads(fit_json.read_text())
     assert fit["model"] == demos.meta["model"]
     assert fit["accuracy"]["visited"] >= 0.8
-    assert len(fit["restarts"]) == 2
+    assert len(fit["result"]["restarts"]) == 2
     assert plot.read_text().lstrip().startswith("<?xml")
 
 

@@ -36,7 +36,7 @@ def test_potts_prior_with_cross_validated_beta(demos_file, tmp_path, capsys):
     assert main(["fit", str(demos_file), "--restarts", "2", "--prior", "potts",
                  "--cv", "0,1", "--folds", "3", "--output", str(out)]) == 0
     assert "beta" in capsys.readouterr().out
-    assert json.loads(out.read_text())["log_posterior"] is not None
+    assert json.loads(out.read_text())["result"]["log_posterior"] is not None
 
 
 @pytest.mark.parametrize("flags, message", [

@@ -202,6 +202,13 @@ def test_no_sparse_evidence_when_it_does_not_pay():
                                                 seed=0)) is None
 
 
+class DenseOnly(models.PolicyRecognition):
+    """The Figure 3.1 model without sparse evidence: every engine call on dense log_obs."""
+
+    def sparse_chain_evidence(self, demos):
+        return None
+
+
 def test_em_with_sparse_evidence_equals_em_on_dense_evidence():
     env = models.GridWorld(4, 5, slip=0.1)
     model = models.PolicyRecognition(env, models.ExactObservation(env))
@@ -210,8 +217,7 @@ def test_em_with_sparse_evidence_equals_em_on_dense_evidence():
     assert model.sparse_evidence(demos) is not None
     policy = torch.randint(0, 4, (env.n_states,), generator=torch.Generator().manual_seed(1))
     sparse = inference.expected_counts(model, demos, policy)
-    dense = inference.expected_counts(model, demos, policy,
-                                      log_obs=model.observation_log_likelihood(demos))
+    dense = inference.expected_counts(DenseOnly(env, model.observation), demos, policy)
     assert sparse.log_likelihood == pytest.approx(dense.log_likelihood, rel=1e-12)
     torch.testing.assert_close(sparse.transition_counts, dense.transition_counts, rtol=1e-10,
                                atol=1e-12)
@@ -275,8 +281,7 @@ def test_candidate_policies_score_the_same_on_sparse_and_dense_evidence():
                                       for g in [torch.Generator().manual_seed(k)
                                                 for k in range(4)]])
     sparse = policy_log_likelihoods(model, demos, policies)
-    dense = policy_log_likelihoods(model, demos, policies,
-                                   log_obs=model.observation_log_likelihood(demos))
+    dense = policy_log_likelihoods(DenseOnly(env, model.observation), demos, policies)
     assert math.isfinite(float(sparse[0]))
     assert (sparse[1:] == -INF).any()  # exact observations: most random policies are impossible
     finite = torch.isfinite(dense)

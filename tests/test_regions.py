@@ -25,7 +25,6 @@ from scipy.sparse.csgraph import connected_components
 import inference
 from models import GridWorld, NeighborNoise, PolicyRecognition, priors
 from models.priors import Regions, RegionsCRP, RegionState
-from models.priors import regions as regions_module
 from pgm import ModelError
 
 pytestmark = pytest.mark.usefixtures("torch_single_thread")
@@ -42,7 +41,7 @@ def rel_close(a: float, b: float, rtol: float = RTOL) -> bool:
 @contextmanager
 def heuristic_only():
     """Force the non-enumerating code paths (coordinate ascent) on any problem size."""
-    with mock.patch.object(regions_module, "MAX_ENUMERATION", 0):
+    with mock.patch.object(Regions, "max_enumeration", 0):
         yield
 
 
@@ -180,8 +179,8 @@ def random_instance(data, S, A):
        crp=st.booleans(), exact=st.booleans(), solver=st.sampled_from(["expansion", "icm", "bp"]))
 def test_m_step_joint_never_decreases_F(data, S, A, K, eps, beta, crp, exact, solver):
     edges, Q, rng = random_instance(data, S, A)
-    with (mock.patch.object(regions_module, "MAX_ENUMERATION",
-                            regions_module.MAX_ENUMERATION if exact else 0)):
+    with (mock.patch.object(Regions, "max_enumeration",
+                            Regions.max_enumeration if exact else 0)):
         if crp:
             prior = RegionsCRP(edges, alpha=float(rng.choice([0.2, 2.0])), beta=beta,
                                epsilon=eps, max_regions=int(rng.choice([K, S])), solver=solver)
@@ -363,7 +362,7 @@ def test_the_ascent_alone_reaches_the_brute_force_map_mostly(eps):
         best = float((bf.log_likelihood + exact.log_prob_many(bf.policies, 4)).max())
         with heuristic_only():
             prior = Regions(env.neighbors, 2, beta=0.5, epsilon=eps)
-            result = inference.em(model, demos, prior, n_restarts=8, seed=0)
+            result = inference.em(model, demos, prior, n_restarts=8, seed=0, search="local")
         assert result.log_posterior <= best + RTOL * abs(best)
         reached += rel_close(result.log_posterior, best)
     assert reached >= 2

@@ -198,7 +198,7 @@ def test_cross_validation_survives_impossible_folds(corridor):
     (dict(seed=-1), "seed"),
     (dict(make_prior="potts"), "make_prior must be a callable"),
     (dict(make_prior=lambda v: v), "not a models.priors.Prior"),
-    (dict(model="model"), "PolicyRecognition"),
+    (dict(model="model"), "PolicyModel"),
     (dict(demos=[[0, 1]]), "Demonstrations"),
     (dict(n_restart=3), "unknown keyword"),
     (dict(prior=Uniform()), "unknown keyword"),

@@ -152,13 +152,15 @@ def test_sparse_and_dense_models_give_the_same_fit(monkeypatch):
     assert sparse.log_likelihood == pytest.approx(dense.log_likelihood, rel=1e-12)
 
 
-def test_chunked_e_step_equals_one_chunk():
+def test_chunked_e_step_equals_one_chunk(monkeypatch):
     env = models.GridWorld(4, 4, slip=0.1)
-    model = PolicyRecognition(env, models.NeighborNoise(env, 0.8))
+    model = PolicyRecognition(env, models.GaussianObservation(env, 0.7))  # dense evidence
     policy = torch.full((env.n_states,), 2)
     demos = model.simulate(policy, 7, 12, seed=1)
     whole = inference.expected_counts(model, demos, policy)
-    chunked = inference.expected_counts(model, demos, policy, memory_budget=1.0)
+    monkeypatch.setattr(models.chains, "CACHE_BUDGET", 0)  # no cached evidence: chunks of
+    monkeypatch.setattr(models.chains, "MEMORY_BUDGET", 1.0)  # one trajectory each
+    chunked = inference.expected_counts(PolicyRecognition(env, model.observation), demos, policy)
     assert chunked.log_likelihood == pytest.approx(whole.log_likelihood, rel=1e-12)
     torch.testing.assert_close(chunked.transition_counts, whole.transition_counts)
     torch.testing.assert_close(chunked.initial_counts, whole.initial_counts)

@@ -9,7 +9,7 @@ from torch import Tensor
 
 from pgm.errors import ModelError
 
-__all__ = ["MAX_LOG_PROB", "Prior", "argmax_keep", "check_log_prob_bound"]
+__all__ = ["MAX_LOG_PROB", "TIE_RTOL", "Prior", "argmax_keep", "check_log_prob_bound", "ties"]
 
 #: The largest ``|log p(pi)|`` a prior may assign: priors reject parameters (a huge ``beta``)
 #: that could take it further, where float64 sums of log-probabilities overflow to inf.
@@ -25,16 +25,26 @@ def check_log_prob_bound(bound: float, what: str, fix: str) -> None:
                          f"overflows float64; {fix}")
 
 
-def argmax_keep(scores: Tensor, current: Tensor | None, rtol: float = 1e-9) -> Tensor:
-    """Per-row argmax of (S, A) ``scores`` with deterministic tie-breaking.
+#: The one tie tolerance: scores within ``TIE_RTOL * (1 + |best|)`` of the best count as tied.
+TIE_RTOL = 1e-9
 
-    Scores within ``rtol * (1 + |max|)`` of a row's maximum count as ties (so round-off cannot
-    pick the winner); among ties ``current[s]`` is kept, else the lowest action wins. Keeping
-    the incumbent makes EM stop instead of cycling between equal policies.
-    """
+
+def ties(scores: Tensor, rtol: float = TIE_RTOL) -> Tensor:
+    """(..., A) bool: the entries of each row of ``scores`` tied with the row's maximum, i.e.
+    within ``rtol * (1 + |max|)`` of it (so that round-off cannot pick a winner)."""
     top = scores.max(-1, keepdim=True).values
     slack = rtol * (1 + top.abs())
-    tied = (scores >= top - torch.where(torch.isfinite(slack), slack, 0.0)) | (scores == top)
+    return (scores >= top - torch.where(torch.isfinite(slack), slack, 0.0)) | (scores == top)
+
+
+def argmax_keep(scores: Tensor, current: Tensor | None, rtol: float = TIE_RTOL) -> Tensor:
+    """Per-row argmax of (S, A) ``scores`` with deterministic tie-breaking.
+
+    Among the entries :func:`ties` counts as tied with the maximum, ``current[s]`` is kept,
+    else the lowest action wins. Keeping the incumbent makes EM stop instead of cycling
+    between equal policies.
+    """
+    tied = ties(scores, rtol)
     best = tied.double().argmax(-1)  # first tied action
     if current is None:
         return best
@@ -56,6 +66,33 @@ class Prior(ABC):
     def log_prob_many(self, policies: Tensor, n_actions: int) -> Tensor:
         """(N,) log p(pi) of (N, S) policies (override for speed)."""
         return torch.tensor([self.log_prob(p, n_actions) for p in policies], dtype=torch.float64)
+
+    def vectorised(self, n_states: int) -> bool:
+        """Whether :meth:`log_prob_many` scores many policies of ``n_states`` states at array
+        speed (so that exhaustive search may call it on every policy of a tiny problem)."""
+        return type(self).log_prob_many is not Prior.log_prob_many
+
+    # -- descriptions (files): every registered prior implements describe / from_description
+
+    def describe(self) -> dict:
+        """A JSON-able ``{"kind": ..., hyperparameters}`` that :func:`models.registry.build`
+        (category ``"prior"``) turns back into the prior."""
+        raise ModelError(f"{type(self).__name__} cannot describe itself; implement describe() "
+                         f"and from_description() and register it with "
+                         f"models.registry.register('prior', name) to save it in files")
+
+    def state_to_json(self, state):
+        """The latent ``state`` as JSON data (None for stateless priors)."""
+        if state is not None:
+            raise ModelError(f"{type(self).__name__} has no JSON form for its latent state")
+        return None
+
+    def state_from_json(self, data, n_states: int, n_actions: int):
+        """The latent state from :meth:`state_to_json`'s data, checked against the sizes."""
+        if data is not None:
+            raise ModelError(f"{type(self).__name__} is stateless, but the file holds a "
+                             f"latent state {data!r:.60}")
+        return None
 
     # Priors with latent variables z (regions, shared controllers) override the three methods
     # below; EM then maximises log p(y | pi) + log p(pi, z) jointly over (pi, z) and carries z

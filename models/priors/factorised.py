@@ -11,9 +11,17 @@ from torch import Tensor
 from pgm.checks import as_float64, probability_table
 from pgm.errors import ModelError
 
+from ..registry import register
 from .base import Prior, argmax_keep
 
 __all__ = ["Factorised", "Uniform", "Categorical"]
+
+
+def _field(description: dict, key: str):
+    """``description[key]``, or a ModelError naming the prior and the missing key."""
+    if key not in description:
+        raise ModelError(f"the {description.get('kind')!r} prior description lacks {key!r}")
+    return description[key]
 
 
 class Factorised(Prior):
@@ -34,13 +42,25 @@ class Factorised(Prior):
         return argmax_keep(Q + self.log_table(*Q.shape), current)
 
 
+@register("prior", "uniform")
 class Uniform(Factorised):
     """Every policy equally likely, ``p(pi) = A^-S``: MAP = maximum likelihood."""
+
+    def describe(self) -> dict:
+        return {"kind": "uniform"}
+
+    @classmethod
+    def from_description(cls, description: dict, env=None) -> Uniform:
+        return cls()
+
+    def __repr__(self) -> str:
+        return "Uniform()"
 
     def log_table(self, n_states: int, n_actions: int) -> Tensor:
         return torch.full((n_states, n_actions), -math.log(n_actions), dtype=torch.float64)
 
 
+@register("prior", "categorical")
 class Categorical(Factorised):
     """Independent per-state action preferences ``p(pi[s] = a) = probs[s, a]``.
 
@@ -53,6 +73,16 @@ class Categorical(Factorised):
         axes = ("action",) if probs.dim() == 1 else ("state", "action")
         probs = probability_table(probs, "Categorical prior probs", axes)
         self.probs = probs
+
+    def describe(self) -> dict:
+        return {"kind": "categorical", "probs": self.probs.tolist()}
+
+    @classmethod
+    def from_description(cls, description: dict, env=None) -> Categorical:
+        return cls(_field(description, "probs"))
+
+    def __repr__(self) -> str:
+        return f"Categorical(probs of shape {tuple(self.probs.shape)})"
 
     def log_table(self, n_states: int, n_actions: int) -> Tensor:
         if self.probs.shape[-1] != n_actions or (self.probs.dim() == 2

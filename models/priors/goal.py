@@ -11,11 +11,14 @@ from pgm.checks import as_float64, integer, probability_table, real_number
 from pgm.errors import ModelError
 
 from ..planning import goal_reward, value_iteration
+from ..registry import register
 from .base import Prior, argmax_keep, check_log_prob_bound
+from .factorised import _field
 
 __all__ = ["Boltzmann", "GoalDirected"]
 
 
+@register("prior", "boltzmann")
 class Boltzmann(Prior):
     """Boltzmann-rational actions, optionally a mixture over hypotheses ``g`` (e.g. goals):
 
@@ -58,6 +61,15 @@ class Boltzmann(Prior):
         # shifted so that the best action scores 0: beta * q itself may overflow
         shifted = self.beta * (q - q.amax(-1, keepdim=True))
         self.log_tables = torch.log_softmax(shifted, dim=-1)  # (G, S, A)
+
+    def describe(self) -> dict:
+        return {"kind": "boltzmann", "q_values": self.q_values.tolist(), "beta": self.beta,
+                "weights": self.log_weights.exp().tolist()}
+
+    @classmethod
+    def from_description(cls, description: dict, env=None) -> Boltzmann:
+        return cls(_field(description, "q_values"), _field(description, "beta"),
+                   description.get("weights"))
 
     def _check(self, n_states: int, n_actions: int) -> None:
         if self.log_tables.shape[1:] != (n_states, n_actions):
@@ -106,6 +118,7 @@ class Boltzmann(Prior):
         return results[max(range(len(results)), key=scores.__getitem__)]
 
 
+@register("prior", "goal")
 class GoalDirected(Boltzmann):
     """The agent heads for a goal: ``p(pi_s = a | g) ∝ exp(beta * Q*_g(s, a))``.
 
@@ -137,4 +150,16 @@ class GoalDirected(Boltzmann):
             reward, terminal = goal_reward(env, goal)
             q_values.append(value_iteration(env, reward, terminal=terminal, gamma=gamma))
         super().__init__(torch.stack(q_values), beta, goal_probs)
-        self.goals = goals
+        self.goals, self.gamma = goals, gamma
+
+    def describe(self) -> dict:
+        return {"kind": "goal", "goals": list(self.goals), "beta": self.beta,
+                "goal_probs": self.log_weights.exp().tolist(), "gamma": self.gamma}
+
+    @classmethod
+    def from_description(cls, description: dict, env=None) -> GoalDirected:
+        if env is None:
+            raise ModelError("a goal prior is rebuilt from its description and the model's "
+                             "environment (value iteration plans in it); pass env=")
+        return cls(env, _field(description, "goals"), _field(description, "beta"),
+                   description.get("goal_probs"), description.get("gamma", 0.95))

@@ -6,15 +6,17 @@ import torch
 from torch import Tensor
 
 import pgm.mrf as mrf
-from pgm.checks import as_float64
 from pgm.errors import ModelError
 
+from ..registry import register
 from .base import Prior
-from .regions import _potts_graph
+from .factorised import _field
+from .graph import coord_graph, potts_graph
 
 __all__ = ["Potts"]
 
 
+@register("prior", "potts")
 class Potts(Prior):
     """Smooth policies: ``p(pi) ∝ exp(beta * sum_{(i, j) in E} w_ij [pi_i == pi_j])``.
 
@@ -34,22 +36,29 @@ class Potts(Prior):
     """
 
     def __init__(self, neighbors, beta: float, weights=None, solver: str = "expansion"):
-        edges, weights, beta = _potts_graph(neighbors, weights, beta)
+        edges, weights, beta = potts_graph(neighbors, weights, beta)
         if solver not in mrf.METHODS:
             raise ModelError(f"unknown Potts solver {solver!r}; choose one of {mrf.METHODS}")
         self.edges, self.weights = torch.as_tensor(edges), torch.as_tensor(weights)
         self.beta, self.solver = beta, solver
 
+    def describe(self) -> dict:
+        return {"kind": "potts", "beta": self.beta, "edges": self.edges.tolist(),
+                "weights": self.weights.tolist(), "solver": self.solver}
+
+    @classmethod
+    def from_description(cls, description: dict, env=None) -> Potts:
+        return cls(_field(description, "edges"), _field(description, "beta"),
+                   description.get("weights"), description.get("solver", "expansion"))
+
+    def __repr__(self) -> str:
+        return f"Potts(beta={self.beta}, edges={len(self.edges)}, solver={self.solver!r})"
+
     @classmethod
     def from_coords(cls, coords, beta: float, *, length_scale: float = 1.0,
                     radius: float = 1.5, solver: str = "expansion") -> Potts:
         """Edges between states closer than ``radius``, weighted ``exp(-d^2 / (2 l^2))``."""
-        coords = as_float64(coords, "coords")
-        dist = torch.cdist(coords, coords)
-        i, j = torch.triu_indices(len(coords), len(coords), offset=1)
-        near = dist[i, j] <= radius
-        edges = torch.stack([i[near], j[near]], -1)
-        weights = torch.exp(-dist[i, j][near] ** 2 / (2 * length_scale**2))
+        edges, weights = coord_graph(coords, length_scale, radius)
         return cls(edges, beta, weights, solver)
 
     def log_prob_many(self, policies: Tensor, n_actions: int) -> Tensor:

@@ -1,18 +1,24 @@
-"""Fit files (:mod:`inference.results`) and reproducibility.
+"""Result files (:mod:`inference.results`) and reproducibility.
 
-* ``save_fit`` / ``load_fit`` round trip every field exactly (float64 bit for bit, int64
-  policies), write atomically, never unpickle, and turn truncated, corrupt or mistyped files
-  into ModelErrors that name the file and the field;
-* the same seed gives bit-identical EM fits, simulations and posterior samples.
+* ``inference.save`` / ``inference.load`` (and the aliases ``save_fit`` / ``load_fit``) round
+  trip every field exactly (float64 bit for bit, int64 policies, stochastic tables, the prior
+  and its latent state), write atomically, never unpickle, and turn truncated, corrupt,
+  mistyped or inconsistent files into ModelErrors that name the file and the field;
+* files of format version 1 still load;
+* the same seed gives bit-identical EM fits, simulations and posterior samples, in this process
+  and in a fresh one.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import pickle
 import re
 import struct
+import subprocess
+import sys
 from importlib.metadata import version
 from pathlib import Path
 
@@ -29,7 +35,7 @@ from cli import experts
 from inference.em import EMResult
 from inference.results import FORMAT, FORMAT_VERSION, FitRecord, fit_to_dict, load_fit, save_fit
 from models import GaussianObservation, GridWorld, NeighborNoise, PolicyRecognition
-from models.priors import Potts
+from models.priors import Dirichlet, Potts, Regions, RegionState
 from pgm.errors import ModelError
 
 pytestmark = pytest.mark.usefixtures("torch_single_thread")
@@ -92,38 +98,41 @@ def test_round_trip_is_exact(tmp_path, fitted):
                  true_policy=torch.arange(model.n_states) % 4)
     record = load_fit(path)
     assert_same_result(record, result)
-    assert record.model_description == model.describe()
+    assert record.model_description == result.model.describe()
     assert record.action_names == model.env.action_names
-    assert record.prior["class"] == "Potts" and record.prior["params"]["beta"] == 0.5
+    assert record.prior["kind"] == "potts" and record.prior["beta"] == 0.5
+    rebuilt = record.rebuild_prior()
+    assert isinstance(rebuilt, Potts) and rebuilt.describe() == prior.describe()
     assert record.extra == {"accuracy": {"all": 0.75, "unvisited": None},
                             "true_policy": (torch.arange(model.n_states) % 4).tolist()}
     assert record.path == path
-    again = record.result()
-    assert_same_result(load_fit(save_fit(tmp_path / "again.json", again, model)), result)
+    again = record.result
+    assert_same_result(load_fit(save_fit(tmp_path / "again.json", again, prior=prior)), result)
 
 
 def test_file_is_plain_json_with_provenance(tmp_path, fitted):
     path = saved(tmp_path, fitted)
     data = json.loads(path.read_text())  # any JSON reader, no package needed
     assert data["format"] == FORMAT and data["format_version"] == FORMAT_VERSION
-    assert data["seed"] == 11 and data["timestamp"].endswith("+00:00")
+    assert data["kind"] == "em" and data["timestamp"].endswith("+00:00")
+    assert data["result"]["seed"] == 11 and data["result"]["policy"]["dtype"] == "int64"
     record = load_fit(path)
     for name in ("torch", "pyro-ppl", "numpy", "policy-recognition"):
         assert record.versions[name] == version(name)
     assert record.versions["python"].count(".") == 2
     assert record.seed == 11 and record.timestamp == data["timestamp"]
-    assert fit_to_dict(fitted[3], fitted[0])["policy"] == data["policy"]
+    assert fit_to_dict(fitted[3], fitted[0])["result"]["policy"] == data["result"]["policy"]
 
 
 def test_record_rebuilds_the_model_with_the_same_log_likelihoods(tmp_path, fitted):
     model, demos, _, result = fitted
     record = load_fit(saved(tmp_path, fitted))
-    rebuilt = record.model()
+    rebuilt = record.model()  # the fitted model: its learned initial distribution included
+    assert torch.equal(rebuilt.initial, result.initial)
+    assert not torch.equal(rebuilt.initial, model.initial)
     assert torch.equal(rebuilt.log_likelihood(demos, record.policy),
-                       model.log_likelihood(demos, result.policy))
-    learned = record.fitted_model()
-    assert torch.equal(learned.initial, result.initial)
-    assert float(learned.log_likelihood(demos, record.policy).sum()) == result.log_likelihood
+                       result.model.log_likelihood(demos, result.policy))
+    assert float(rebuilt.log_likelihood(demos, record.policy).sum()) == result.log_likelihood
 
 
 finite64 = st.floats(allow_nan=False, allow_infinity=False, width=64)
@@ -133,7 +142,7 @@ finite64 = st.floats(allow_nan=False, allow_infinity=False, width=64)
 @given(history=st.lists(finite64, min_size=1, max_size=8),
        restarts=st.lists(st.one_of(finite64, st.just(-math.inf)), max_size=5),
        ll=finite64, seconds=st.floats(min_value=0, max_value=1e300),
-       seed=st.one_of(st.none(), st.integers(0, 2**80)))
+       seed=st.one_of(st.none(), st.integers(0, 2**63 - 1)))
 def test_any_float64_round_trips_bit_for_bit(tmp_path_factory, problem, history, restarts, ll,
                                              seconds, seed):
     """repr-exact JSON: subnormals, 1e308, -0.0 and -inf (as null) all come back exactly."""
@@ -149,36 +158,78 @@ def test_any_float64_round_trips_bit_for_bit(tmp_path_factory, problem, history,
     assert_same_result(load_fit(save_fit(path, result, model)), result)
 
 
-def test_region_state_round_trips(tmp_path, problem):
-    RegionState = getattr(models.priors, "RegionState", None)
-    if RegionState is None:
-        pytest.skip("no regions priors in this checkout")
+def test_region_state_round_trips_through_its_prior(tmp_path, problem):
     model = problem[0]
     S = model.n_states
+    prior = Regions(model.env.neighbors, 3, beta=1.0)
     state = RegionState(torch.arange(S) % 3, torch.tensor([0, 3, 1]))
-    result = EMResult(policy=torch.zeros(S, dtype=torch.long), log_likelihood=-1.0,
-                      log_posterior=-2.0, history=[-2.0], converged=True, n_iter=1,
-                      initial=model.initial, prior_state=state)
-    record = load_fit(save_fit(tmp_path / "r.json", result, model))
+    policy = torch.zeros(S, dtype=torch.long)
+    log_lik = -1.0
+    result = EMResult(policy=policy, log_likelihood=log_lik,
+                      log_posterior=log_lik + prior.log_joint(policy, state, 4), history=[-2.0],
+                      converged=True, n_iter=1, initial=model.initial, prior_state=state)
+    record = load_fit(save_fit(tmp_path / "r.json", result, model, prior=prior))
     assert isinstance(record.prior_state, RegionState)
     assert torch.equal(record.prior_state.labels, state.labels)
     assert torch.equal(record.prior_state.actions, state.actions)
+    with pytest.raises(ModelError, match="latent state"):  # a state needs its prior to be saved
+        save_fit(tmp_path / "r2.json", result, model)
 
 
-def test_unknown_fields_are_kept_and_legacy_files_load(tmp_path, fitted):
+def test_stochastic_fit_round_trips(tmp_path, problem):
+    model, demos, _ = problem
+    result = inference.em(model, demos, prior=Dirichlet(2.0), max_iter=5)
+    assert result.policy.shape == (model.n_states, model.n_actions)
+    record = inference.load(inference.save(tmp_path / "d.json", result, prior=Dirichlet(2.0)))
+    assert torch.equal(record.policy, result.policy) and record.policy.dtype == torch.float64
+    assert torch.equal(record.departures, result.departures)
+    assert torch.equal(record.determined, result.determined)
+
+
+def test_the_prior_is_recorded_and_rebuilt_for_every_kind(tmp_path, problem):
+    """Issue 9 item 8: the file records the prior and its hyperparameters (not null)."""
+    model, demos, _ = problem
+    env = model.env
+    for prior in (models.priors.Uniform(), models.priors.Categorical([0.1, 0.2, 0.3, 0.4]),
+                  Potts(env.neighbors, 2.0, solver="icm"), Regions(env.neighbors, 2, beta=0.5),
+                  models.priors.RegionsCRP(env.neighbors, alpha=0.5),
+                  models.priors.GoalDirected(env, [0, 3], beta=2.0)):
+        result = inference.em(model, demos, prior, max_iter=3, polish=False, search="local")
+        record = load_fit(save_fit(tmp_path / "p.json", result, prior=prior))
+        assert record.prior == prior.describe()
+        assert record.rebuild_prior().describe() == prior.describe()
+        assert record.log_posterior == result.log_posterior
+
+
+def test_unknown_fields_are_kept(tmp_path, fitted):
     path = saved(tmp_path, fitted)
     data = json.loads(path.read_text())
     data["from_the_future"] = {"anything": [1, 2, 3]}
     path.write_text(json.dumps(data))
     assert load_fit(path).extra == {"from_the_future": {"anything": [1, 2, 3]}}
-    # the fit.json of earlier releases: no format, versions, soft_history or timestamp
-    for key in ("format", "format_version", "versions", "timestamp", "soft_history", "prior",
-                "prior_state", "action_names"):
-        del data[key]
-    data["restarts"] = [None, data["log_posterior"]]
+
+
+def test_format_version_1_files_load(tmp_path, problem):
+    """The fit.json of the first stage: the fields at the top level, no kind, no result."""
+    model = problem[0]
+    S = model.n_states
+    data = {"format": "policy-recognition fit", "format_version": 1,
+            "policy": [1] * S, "log_likelihood": -3.5, "log_posterior": -3.5,
+            "history": [-4.0, -3.5], "soft_history": [-5.0], "restarts": [None, -3.5],
+            "converged": True, "n_iter": 2, "seed": 3, "seconds": 0.25,
+            "initial": model.initial.tolist(), "prior_state": None,
+            "model": {k: v for k, v in model.describe().items() if k != "kind"},
+            "action_names": model.env.action_names,
+            "prior": {"class": "Potts", "module": "models.priors.potts", "params": {}},
+            "versions": {}, "timestamp": None, "accuracy": {"all": 1.0}}
+    path = tmp_path / "v1.json"
     path.write_text(json.dumps(data))
     record = load_fit(path)
-    assert record.restarts[0] == -math.inf and record.versions == {} and record.soft_history == []
+    assert torch.equal(record.policy, torch.ones(S, dtype=torch.long))
+    assert record.restarts == [-math.inf, -3.5] and record.seed == 3
+    assert record.prior is None and record.extra["prior_v1"]["class"] == "Potts"
+    assert record.extra["accuracy"] == {"all": 1.0}
+    assert isinstance(record.model(), PolicyRecognition)
 
 
 # ----------------------------------------------------------------------------- atomic writes
@@ -186,25 +237,16 @@ def test_interrupted_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path, 
                                                                       monkeypatch):
     path = saved(tmp_path, fitted)
     before = path.read_bytes()
+    for error in (KeyboardInterrupt, OSError(28, "No space left on device")):
+        def fail(*args, error=error, **kwargs):
+            raise error
 
-    def half_then_interrupt(f, text):
-        f.write(text[: len(text) // 2].encode())
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(inference.results, "_write", half_then_interrupt)
-    with pytest.raises(KeyboardInterrupt):
-        saved(tmp_path, fitted, note="new")
-    assert path.read_bytes() == before
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["fit.json"]
-
-    def disk_full(f, text):
-        raise OSError(28, "No space left on device")
-
-    monkeypatch.setattr(inference.results, "_write", disk_full)
-    with pytest.raises(OSError):
-        saved(tmp_path, fitted, note="new")
-    assert path.read_bytes() == before
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["fit.json"]
+        with monkeypatch.context() as patch:
+            patch.setattr(os, "replace", fail)
+            with pytest.raises(type(error) if isinstance(error, OSError) else error):
+                saved(tmp_path, fitted, note="new")
+        assert path.read_bytes() == before
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["fit.json"]
     assert "note" not in load_fit(path).extra
 
 
@@ -213,13 +255,12 @@ def test_bad_arguments_fail_before_touching_the_disk(tmp_path, fitted):
     path = saved(tmp_path, fitted)
     before = path.read_bytes()
     cases = [
-        ((path, result, model), {"extra": {"policy": [1]}}, "overwrite"),
+        ((path, result, model), {"extra": {"result": [1]}}, "overwrite"),
         ((path, result, model), {"extra": {"f": object()}}, "extra['f']"),
         ((path, result, model), {"extra": {"a": np.array([None], dtype=object)}}, "object"),
-        ((path, "not a result", model), {}, "EMResult"),
-        ((path, result, "not a model"), {}, "PolicyRecognition"),
-        ((path, EMResult(torch.zeros(3, dtype=torch.long), -1.0, -1.0, [-1.0], True, 1,
-                         model.initial), model), {}, "result.policy"),
+        ((path, "not a result", model), {}, "not a registered result kind"),
+        ((path, EMResult(result.policy, -1.0, -1.0, [-1.0], True, 1, model.initial),
+          "not a model"), {}, "models.PolicyModel"),
         ((path, EMResult(result.policy, math.nan, -1.0, [-1.0], True, 1, model.initial), model),
          {}, "log_likelihood is nan"),
         ((path, EMResult(result.policy, -1.0, -1.0, [math.inf], True, 1, model.initial), model),
@@ -244,61 +285,75 @@ def test_every_truncation_is_a_model_error_naming_the_file(tmp_path, fitted):
             load_fit(path)
         assert str(path) in str(info.value)
     path.write_text(text[: len(text) // 2])
+    path.write_text(text[: len(text.rstrip()) - 1])
     with pytest.raises(ModelError, match="truncated"):
         load_fit(path)
 
 
-REQUIRED = ("policy", "log_likelihood", "log_posterior", "history", "converged", "n_iter",
-            "initial", "model")
+REQUIRED = ("result.policy", "result.log_likelihood", "result.log_posterior",
+            "result.history", "result.converged", "result.n_iter", "model", "result")
 CORRUPT = {
-    "policy": ["a", [], [0.5, 1], [-1, 0], [True], {"0": 1}, None],
-    "initial": [[0.5], "x", [2.0] * 11, [None] * 11],
-    "log_likelihood": ["-3", [1.0], True, 1e999],
-    "log_posterior": [{}, "nan"],
-    "history": [3.0, ["x"], [1e999]],
-    "soft_history": [{"a": 1}, [True]],
-    "restarts": ["-inf", [[1.0]]],
-    "converged": [1, "yes", None],
-    "n_iter": [1.5, -1, "3", True],
-    "seed": [1.5, "0", [0]],
-    "seconds": [-1.0, "1", None],
+    "result.policy": ["a", [], {"dtype": "float32", "shape": [11], "data": [0] * 11},
+                      {"dtype": "int64", "shape": [3], "data": [0, 1, 2]},
+                      {"dtype": "int64", "shape": [11], "data": [9] * 11},
+                      {"dtype": "int64", "shape": [11], "data": [10**30] * 11},
+                      {"dtype": "int64", "shape": [11], "data": [True] * 11}, None],
+    "result.initial": ["x", {"dtype": "float64", "shape": [2], "data": [1.0]}],
+    "result.log_likelihood": ["-3", [1.0], True, 1e999, 10**400],
+    "result.log_posterior": [{}, "nan", 0.0],
+    "result.history": [3.0, ["x"], [1e999], [10**30]],
+    "result.soft_history": [{"a": 1}, [True]],
+    "result.restarts": ["-inf", [[1.0]]],
+    "result.converged": [1, "yes", None],
+    "result.n_iter": [1.5, -1, "3", True, 10**30],
+    "result.seed": [1.5, "0", [0], 10**30],
+    "result.seconds": [-1.0, "1", None, 10**400],
+    "result.prior_state": [{"labels": "x", "actions": []}, [1, 2]],
     "model": [None, [], "gridworld", {"environment": {}},
-              {"environment": {"kind": "gridworld"}}],
+              {"environment": {"kind": "gridworld"}}, {"kind": "this:module"}],
     "action_names": ["up", [1, 2]],
     "versions": [[], {"torch": 2}],
     "timestamp": [0],
     "format": ["something else"],
     "format_version": [0, "1", 99],
-    "prior": [[1], "Potts"],
-    "prior_state": [{"labels": "x", "actions": []}, {"labels": [-1], "actions": [0]}],
+    "kind": ["pickle", None, 3],
+    "prior": [[1], "Potts", {"kind": "os.system"}, {"kind": "potts", "beta": -1, "edges": []}],
 }
+
+
+def _edit(data: dict, key: str, value=...):
+    """Set (or, with no value, delete) a top-level or ``result.``-prefixed entry."""
+    where, name = (data["result"], key[7:]) if key.startswith("result.") else (data, key)
+    if value is ...:
+        del where[name]
+    else:
+        where[name] = value
 
 
 @pytest.mark.parametrize("key", REQUIRED)
 def test_a_missing_field_is_named(tmp_path, fitted, key):
     path = saved(tmp_path, fitted)
     data = json.loads(path.read_text())
-    del data[key]
+    _edit(data, key)
     path.write_text(json.dumps(data))
-    with pytest.raises(ModelError, match=re.escape(f"{path}: field '{key}' is missing")):
+    with pytest.raises(ModelError, match=re.escape(str(path))) as info:
         load_fit(path)
+    assert repr(key) in str(info.value) or "'result'" in str(info.value)
 
 
 @pytest.mark.parametrize("key", sorted(CORRUPT))
 def test_a_corrupt_field_is_named(tmp_path, fitted, key):
     path = saved(tmp_path, fitted)
-    data = json.loads(path.read_text())
-    if key == "initial":
-        CORRUPT[key][2] = [2.0] * len(data["policy"])
-        CORRUPT[key][3] = [None] * len(data["policy"])
     for bad in CORRUPT[key]:
-        data[key] = bad
+        data = json.loads(saved(tmp_path, fitted).read_text())
+        _edit(data, key, bad)
         path.write_text(json.dumps(data))
         with pytest.raises(ModelError) as info:
             load_fit(path)
         message = str(info.value)
         assert str(path) in message, (key, bad, message)
-        assert repr(key) in message or key == "format_version", (key, bad, message)
+        name = key.split(".")[-1]
+        assert name in message or key in ("format_version", "kind"), (key, bad, message)
 
 
 @pytest.mark.parametrize("content", [
@@ -314,9 +369,9 @@ def test_not_a_fit_file(tmp_path, content):
 
 
 def test_missing_file_and_directory(tmp_path):
-    with pytest.raises(ModelError, match="no such fit file"):
+    with pytest.raises(ModelError, match="no such result file"):
         load_fit(tmp_path / "nope.json")
-    with pytest.raises(ModelError, match="directory"):
+    with pytest.raises(ModelError, match="not a regular file"):
         load_fit(tmp_path)
 
 
@@ -347,9 +402,8 @@ def test_bad_model_description_is_reported_by_model(tmp_path, fitted):
     data = json.loads(path.read_text())
     data["model"]["environment"] = {"kind": "gridworld", "height": -2, "width": 3}
     path.write_text(json.dumps(data))
-    record = load_fit(path)  # the structure is fine; rebuilding fails clearly
-    with pytest.raises(ModelError, match="height"):
-        record.model()
+    with pytest.raises(ModelError, match="height"):  # the model is rebuilt to check the fit
+        load_fit(path)
 
 
 # ----------------------------------------------------------------------------- reproducibility
@@ -363,6 +417,35 @@ def test_em_with_the_same_seed_is_bit_identical(problem):
     for name in ("history", "soft_history", "restarts"):
         assert same_floats(getattr(a, name), getattr(b, name)), name
     assert a.n_iter == b.n_iter and a.converged == b.converged and a.seed == b.seed == 7
+
+
+CHILD = """
+import json, sys, torch
+import inference
+from cli import experts
+from models import GridWorld, NeighborNoise, PolicyRecognition
+env = GridWorld(3, 4, walls=[(1, 1)], slip=0.1)
+model = PolicyRecognition(env, NeighborNoise(env, 0.75))
+demos = model.simulate(experts.goal_policy(env, (0, 3)), 5, 12, seed=3)
+noisy = PolicyRecognition(env, NeighborNoise(env, 0.5))
+fit = inference.em(noisy, demos, n_restarts=4, seed=7, max_iter=20)
+print(json.dumps({"policy": fit.policy.tolist(), "restarts": [repr(x) for x in fit.restarts],
+                  "obs": [y.tolist() for y in demos.observations]}))
+"""
+
+
+def test_seeds_reproduce_across_processes(problem):
+    """A fresh interpreter (other hash seed, other torch state) gets the same data and fit."""
+    model, demos, _ = problem
+    noisy = PolicyRecognition(model.env, NeighborNoise(model.env, 0.5))
+    fit = inference.em(noisy, demos, n_restarts=4, seed=7, max_iter=20)
+    env = dict(os.environ, PYTHONHASHSEED="12345")
+    out = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True,
+                         check=True, env=env, cwd=Path(__file__).parents[2]).stdout
+    child = json.loads(out)
+    assert child["obs"] == [y.tolist() for y in demos.observations]
+    assert child["policy"] == fit.policy.tolist()
+    assert child["restarts"] == [repr(x) for x in fit.restarts]
 
 
 def test_simulate_with_the_same_seed_is_bit_identical(problem):

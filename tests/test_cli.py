@@ -59,8 +59,9 @@ def test_demo_writes_plot_data_and_fit(tmp_path, capsys):
     assert isinstance(model.env, GridWorld) and list(map(tuple, fit["model"]["environment"]
                                                          ["walls"])) == walls
     assert len(fit["result"]["policy"]["data"]) == model.n_states == 16 - len(walls)
-    assert fit["result"]["seed"] == 0 and fit["result"]["n_iter"] >= 1 and fit["result"]["seconds"] > 0
-    assert fit["result"]["history"] and fit["result"]["log_posterior"] <= fit["result"]["log_likelihood"]
+    result = fit["result"]
+    assert result["seed"] == 0 and result["n_iter"] >= 1 and result["seconds"] > 0
+    assert result["history"] and result["log_posterior"] <= result["log_likelihood"]
     assert fit["accuracy"]["visited"] >= 0.8
     assert fit["true_policy"] == experts.goal_policy(model.env, goal).tolist()
 

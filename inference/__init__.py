@@ -3,7 +3,7 @@ hyperparameter selection, metrics, and one path to save and load every result.""
 
 from .brute_force import BruteForceResult, brute_force
 from .em import EMResult, em, expected_counts
-from .metrics import policy_accuracy
+from .metrics import evidence_classes, policy_accuracy
 from .results import FitRecord, Loaded, load, load_fit, save, save_fit
 from .selection import (
     SelectionResult,
@@ -15,6 +15,7 @@ from .selection import (
 )
 
 __all__ = ["BruteForceResult", "EMResult", "FitRecord", "Loaded", "SelectionResult",
-           "brute_force", "cross_validate", "em", "expected_counts", "fit_with_selection",
+           "brute_force", "cross_validate", "em", "evidence_classes", "expected_counts",
+           "fit_with_selection",
            "held_out_log_likelihood", "load", "load_fit", "policy_accuracy", "save", "save_fit",
            "score_trajectories", "trajectory_folds"]

@@ -15,6 +15,7 @@ from torch import Tensor
 from models.demonstrations import Demonstrations
 from models.priors import Prior, Uniform, for_table
 from models.protocol import PolicyModel
+from pgm.checks import integer
 from pgm.errors import ModelError
 
 __all__ = ["BruteForceResult", "brute_force"]
@@ -55,6 +56,11 @@ def brute_force(model: PolicyModel, demos: Demonstrations, prior: Prior | None =
     """
     if not isinstance(model, PolicyModel):
         raise ModelError(f"model must implement models.PolicyModel, got {type(model).__name__}")
+    if prior is not None and not isinstance(prior, Prior):
+        raise ModelError(f"prior must be a models.priors.Prior or None, got {prior!r:.60}")
+    max_policies = integer(max_policies, "max_policies", 1, 10**9, hint="Enumerating more "
+                           "tables than that does not fit in memory; use inference.em.")
+    batch = integer(batch, "batch", 1, 10**6)
     model.check(demos)
     shape, A = model.policy_shape, model.n_actions
     size = 1

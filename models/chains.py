@@ -46,6 +46,10 @@ BATCHED_MAX_STATES = 64
 class ChainModel(PolicyModel):
     """A policy model on one hidden chain of :attr:`n_hidden` states (module docstring)."""
 
+    #: Whether :meth:`chain_initial` depends on the policy table (False: computed once per
+    #: batch of candidates).
+    initial_depends_on_policy: bool = True
+
     @property
     @abstractmethod
     def n_hidden(self) -> int:
@@ -139,8 +143,10 @@ class ChainModel(PolicyModel):
         for start in range(0, len(tables), SCORE_BATCH):
             chunk = tables[start:start + SCORE_BATCH]
             trans = self.chain_transitions_many(chunk)
-            init = torch.stack([self.chain_initial(t) for t in chunk])
-            init = init[0] if bool((init == init[:1]).all()) else init.repeat_interleave(B, 0)
+            if self.initial_depends_on_policy:
+                init = torch.stack([self.chain_initial(t) for t in chunk]).repeat_interleave(B, 0)
+            else:
+                init = self.chain_initial(chunk[0])
             ll = pgm.log_likelihood(init, trans.repeat_interleave(B, 0),
                                     ev.repeat(len(chunk), 1, 1), demos.lengths.repeat(len(chunk)),
                                     impossible="-inf")

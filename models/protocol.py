@@ -30,12 +30,34 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
+from pgm.checks import integer
 from pgm.errors import ModelError
 
 from .demonstrations import Demonstrations
 from .policies import action_probabilities, as_policy
 
-__all__ = ["PolicyModel", "Statistics"]
+__all__ = ["MAX_SIMULATED_STEPS", "PolicyModel", "Statistics", "simulation_size"]
+
+#: The most time steps (trajectories x length) one ``simulate`` call draws: each step keeps a
+#: state, an action and an observation (~24 bytes and more), so this caps it near 0.5-1 GB.
+MAX_SIMULATED_STEPS = 2 * 10**7
+
+
+def simulation_size(n_trajectories, length, seed) -> tuple[int, int, int]:
+    """Validated ``(B, T, seed)`` of a ``simulate`` call: positive integers (numpy ones too,
+    not bools), at most :data:`MAX_SIMULATED_STEPS` steps in all, and a seed in 0..2**63 - 1
+    (None: a fresh random seed, returned)."""
+    B = integer(n_trajectories, "n_trajectories", 1)
+    T = integer(length, "length", 1)
+    if B * T > MAX_SIMULATED_STEPS:
+        raise ModelError(f"simulating {B} trajectories x {T} steps = {B * T:.3g} steps is more "
+                         f"than {MAX_SIMULATED_STEPS:.0e} in one call (about 24 bytes a step); "
+                         f"simulate in batches and concatenate, or use fewer steps")
+    if seed is None:
+        seed = int(torch.seed()) & (2**63 - 1)
+    seed = integer(seed, "seed", 0, 2**63 - 1, hint="Pass None (a random seed) or a "
+                   "non-negative int.")
+    return B, T, seed
 
 
 @dataclass(frozen=True)

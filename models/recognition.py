@@ -34,7 +34,7 @@ from .demonstrations import Demonstrations
 from .environments import Environment, environment_from_description
 from .observations import ObservationModel, observation_from_description
 from .policies import action_probabilities, policy_successor_probs, policy_transitions
-from .protocol import Statistics
+from .protocol import Statistics, simulation_size
 from .registry import build, register
 
 __all__ = ["Potentials", "PolicyRecognition", "model_from_description"]
@@ -161,6 +161,8 @@ class PolicyRecognition(ChainModel):
                           demos.lengths)
 
     # ------------------------------------------------------------------ the hidden chain
+    initial_depends_on_policy = False
+
     @property
     def n_hidden(self) -> int:
         return self.n_states
@@ -317,14 +319,11 @@ class PolicyRecognition(ChainModel):
         trajectory is drawn too; it carries no information) and this model's description in
         ``meta["model"]``, so the data can be fitted from the file alone.
         """
-        for name, value in (("n_trajectories", n_trajectories), ("length", length)):
-            if not isinstance(value, int) or value < 1:
-                raise ModelError(f"{name} must be a positive integer, got {value!r}")
+        B, T, drawn = simulation_size(n_trajectories, length, seed)
         probs = self.action_probabilities(policy)
         index, succ = self.env.successor_table()
         gen = torch.Generator()
-        gen.manual_seed(seed if seed is not None else torch.seed())
-        B, T = n_trajectories, length
+        gen.manual_seed(drawn)
         states = torch.empty(B, T, dtype=torch.long)
         actions = torch.empty(B, T, dtype=torch.long)
         s = categorical(self.initial.expand(B, -1), gen)
@@ -338,7 +337,7 @@ class PolicyRecognition(ChainModel):
         obs = self.observation.sample(states.reshape(-1), gen)
         obs = obs.reshape((B, T) + obs.shape[1:])
         return Demonstrations(list(obs), list(states), list(actions),
-                              meta={"model": self.describe(), "seed": seed})
+                              meta={"model": self.describe(), "seed": drawn})
 
     # ------------------------------------------------------------------ description
     def describe(self) -> dict:

@@ -284,4 +284,4 @@ def search_affordable(model: PolicyModel, demos: Demonstrations, prior: Prior) -
     that scores many tables at array speed."""
     N = search.n_tables(model)
     return (N <= search.EXHAUSTIVE_MAX and prior.vectorised(model.n_states)
-            and N * search.step_cost(model, demos) <= EXHAUSTIVE_BUDGET)
+            and N * search.step_cost(model, demos, overhead=False) <= EXHAUSTIVE_BUDGET)

@@ -34,15 +34,18 @@ LEFT = 1e-12
 #: Tables enumerated at most by :func:`exhaustive`, and per engine call.
 EXHAUSTIVE_MAX = 2**16
 _CHUNK = 4096
+#: The fixed cost of scoring one candidate (Python, validation, a kernel call), in flops.
+CALL_OVERHEAD = 2e5
 
 
-def step_cost(model, demos) -> float:
+def step_cost(model, demos, overhead: bool = True) -> float:
     """Estimated engine work (flops) of scoring one candidate table on ``demos``:
-    ``B * T * W`` with ``W`` = K H on sparse evidence (K states per symbol), else H^2."""
+    ``B * T * W`` with ``W`` = K H on sparse evidence (K states per symbol), else H^2, plus
+    :data:`CALL_OVERHEAD` for a candidate scored on its own (``overhead``; not in batches)."""
     H = getattr(model, "n_hidden", model.n_states)
     evidence = model.evidence(demos) if hasattr(model, "evidence") else None
     width = evidence.index.shape[1] * H if isinstance(evidence, pgm.SparseEvidence) else H * H
-    return float(len(demos) * int(demos.lengths.max()) * width)
+    return float(len(demos) * int(demos.lengths.max()) * width) + CALL_OVERHEAD * overhead
 
 
 def feasibility(scores: Tensor) -> tuple[Tensor, Tensor]:

@@ -448,11 +448,11 @@ def test_enum_path_refuses_impossible_data():
     demos = Demonstrations([[0, 1]])
     with pytest.raises(ModelError, match="impossible"):
         model.log_likelihood(demos, policy)
-    try:
-        ll = pgm.enum.log_likelihood(model.pyro_model, demos, policy)
-    except ModelError:
-        return
-    assert float(ll) == -math.inf
+    # the enum path gives the exact value, log 0 (the E-step on it turns -inf into the chain
+    # engine's ImpossibleData)
+    assert float(pgm.enum.log_likelihood(model.pyro_model, demos, policy)) == -math.inf
+    with pytest.raises(ModelError, match="impossible"):
+        model.statistics(demos, policy, engine="enum")
 
 
 def test_impossible_data_raise_on_the_fast_engine():
@@ -612,3 +612,30 @@ def test_incomplete_description():
     del description["observation"]
     with pytest.raises(ModelError, match="observation"):
         model_from_description(description)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(n_trajectories=10**9, length=10**9), "more than"), (dict(length=10**20), "length|more than"),
+    (dict(length=1e3), "length"), (dict(length=True), "length"), (dict(n_trajectories=0),
+                                                                  "n_trajectories"),
+    (dict(seed=2**64), "seed"), (dict(seed=1.5), "seed"), (dict(seed="abc"), "seed"),
+    (dict(seed=-1), "seed"),
+])
+def test_simulate_checks_sizes_and_seeds_before_allocating(kwargs, match):
+    """Issue 10 item 8: 1e9 trajectories tried 200 GB, a length of 1e20 was a TypeError
+    traceback, seeds 2**64 / 1.5 / 'abc' raised raw errors, True was accepted as a length."""
+    env = GridWorld(2, 2)
+    model = PolicyRecognition(env, ExactObservation(env))
+    args = dict(n_trajectories=2, length=3) | kwargs
+    with pytest.raises(ModelError, match=match):
+        model.simulate(torch.zeros(4, dtype=torch.long), args.pop("n_trajectories"),
+                       args.pop("length"), **args)
+
+
+def test_simulate_accepts_numpy_integers_and_records_the_seed_it_drew():
+    env = GridWorld(2, 2)
+    model = PolicyRecognition(env, ExactObservation(env))
+    policy = torch.zeros(4, dtype=torch.long)
+    demos = model.simulate(policy, np.int64(2), np.int32(3))
+    again = model.simulate(policy, 2, 3, seed=demos.meta["seed"])
+    assert all(torch.equal(a, b) for a, b in zip(demos.states, again.states, strict=True))

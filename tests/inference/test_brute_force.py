@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from oracles import brute_force_chain
 
 import inference
 from inference import brute_force
@@ -63,40 +64,60 @@ def test_policies_are_all_assignments_in_lexicographic_order():
         assert value.shape == (n,) and value.dtype == F64, name
 
 
-def test_log_likelihoods_match_the_model():
-    model, demos, _ = grid_problem()
+def independent_log_likelihoods(model, demos, policies) -> np.ndarray:
+    """(N,) log p(y | pi) by enumerating every state path (tests/oracles.py) on potentials built
+    here in numpy from the environment's and sensor's tables, not by the engine."""
+    T = model.env.transitions.numpy()
+    O = model.observation.probs.numpy()  # (S, Y)
+    y = demos.padded().numpy()
+    with np.errstate(divide="ignore"):
+        log_obs = np.where((y < 0)[..., None], 0.0, np.log(O[:, np.clip(y, 0, None)]).transpose(
+            1, 2, 0))
+        log_init = np.log(model.initial.numpy())
+        out = []
+        for pi in policies.numpy():
+            log_trans = np.log(T[pi, np.arange(len(pi))])
+            out.append(brute_force_chain(log_init, log_trans, log_obs, demos.lengths.numpy())
+                       .log_likelihood.sum())
+    return np.array(out)
+
+
+def test_log_likelihoods_match_an_independent_enumeration():
+    model, demos, _ = grid_problem(n=2, length=4)
+    demos.observations[1][2] = -1  # a missing observation
     bf = brute_force(model, demos)
-    for i in list(range(0, 256, 17)) + [255]:
-        expected = model.log_likelihood(demos, bf.policies[i]).sum()
-        torch.testing.assert_close(bf.log_likelihood[i], expected, rtol=1e-12, atol=1e-12)
+    rows = torch.tensor(list(range(0, 256, 17)) + [255])
+    expected = independent_log_likelihoods(model, demos, bf.policies[rows])
+    np.testing.assert_allclose(bf.log_likelihood[rows].numpy(), expected, rtol=1e-12)
+
+
+def test_posterior_matches_an_independent_computation():
+    """The normalised posterior and the action marginals, from the independent likelihoods."""
+    model, demos, _ = grid_problem(n=2, length=4)
+    prior = priors.Categorical([0.1, 0.2, 0.3, 0.4])
+    bf = brute_force(model, demos, prior)
+    pol = bf.policies.numpy()
+    log_prior = np.log(np.array([0.1, 0.2, 0.3, 0.4]))[pol].sum(-1)
+    joint = independent_log_likelihoods(model, demos, bf.policies) + log_prior
+    evidence = np.logaddexp.reduce(joint)
+    post = np.exp(joint - evidence)
+    assert bf.log_evidence == pytest.approx(evidence, rel=1e-12)
+    np.testing.assert_allclose(bf.log_posterior.exp().numpy(), post, rtol=1e-10, atol=1e-15)
+    marginals = np.stack([np.bincount(pol[:, s], weights=post, minlength=4) for s in range(4)])
+    np.testing.assert_allclose(bf.action_marginals.numpy(), marginals, rtol=1e-10, atol=1e-15)
+    assert torch.equal(bf.map_policy, bf.policies[int(np.argmax(joint))])
 
 
 @pytest.mark.parametrize("prior", [None, priors.Uniform(),
                                    priors.Categorical([0.1, 0.2, 0.3, 0.4])],
                          ids=["default", "uniform", "categorical"])
-def test_posterior_is_normalised(prior):
+def test_posterior_and_prior_are_normalised(prior):
     model, demos, _ = grid_problem()
     bf = brute_force(model, demos, prior)
     assert float(torch.logsumexp(bf.log_posterior, 0)) == pytest.approx(0.0, abs=1e-12)
     assert float(torch.logsumexp(bf.log_prior, 0)) == pytest.approx(0.0, abs=1e-12)
-    joint = bf.log_likelihood + bf.log_prior
-    assert bf.log_evidence == pytest.approx(float(torch.logsumexp(joint, 0)), rel=1e-12)
-    torch.testing.assert_close(bf.log_posterior, joint - bf.log_evidence, rtol=1e-12,
-                               atol=1e-12)
-    # the MAP policy maximises the posterior (and the joint); the first maximiser on ties
-    i = int(joint.argmax())
-    assert torch.equal(bf.map_policy, bf.policies[i])
-    assert float(bf.log_posterior[i]) == float(bf.log_posterior.max())
-    # action marginals are distributions and sum the posterior over policies
-    post = bf.log_posterior.exp()
-    assert bf.action_marginals.shape == (4, 4)
     torch.testing.assert_close(bf.action_marginals.sum(-1), torch.ones(4, dtype=F64),
                                rtol=0, atol=1e-12)
-    for s in range(4):
-        for a in range(4):
-            expected = post[bf.policies[:, s] == a].sum()
-            torch.testing.assert_close(bf.action_marginals[s, a], expected, rtol=1e-12,
-                                       atol=1e-14)
 
 
 def test_log_prior_values():
@@ -226,3 +247,15 @@ def test_bad_demonstrations():
         brute_force(model, Demonstrations([[0, 9]]))
     with pytest.raises(ModelError):
         brute_force(model, Demonstrations([np.zeros((2, 2))]))
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(max_policies=math.inf), "max_policies"), (dict(max_policies="x"), "max_policies"),
+    (dict(max_policies=10**12), "max_policies"), (dict(batch=0), "batch"),
+    (dict(batch=-5), "batch"), (dict(prior="x"), "prior"),
+])
+def test_bad_arguments_are_refused_before_any_work(kwargs, match):
+    """Issue 10 item 8: max_policies=inf enumerated until memory ran out."""
+    model, demos, _ = grid_problem()
+    with pytest.raises(ModelError, match=match):
+        brute_force(model, demos, **kwargs)

@@ -2,8 +2,9 @@
 
 Oracles: the EM monotonicity theorem (the objective never decreases), the fast engine's
 log-likelihood of the returned policy, exhaustive enumeration of every policy
-(:func:`inference.brute_force`) on tiny problems, and a grid-world expert whose policy EM must
-recover from informative data.
+(:func:`inference.brute_force`) on tiny problems — easy ones with positive transitions and hard
+ones (``models.random.random_problem``: structural zeros, zero emissions, missing observations)
+—, and a grid-world expert whose policy EM must recover from informative data.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from problems import RTOL, positive_problem, rel_close
 
 import inference
 from inference import em, expected_counts
@@ -26,38 +28,14 @@ from models import (
     GridWorld,
     NeighborNoise,
     PolicyRecognition,
-    TabularObservation,
     priors,
 )
+from models.random import random_problem as hard_problem
 from pgm import ModelError
 
 pytestmark = pytest.mark.usefixtures("torch_single_thread")
 
 F64 = torch.float64
-RTOL = 1e-9
-
-
-def rel_close(a: float, b: float, rtol: float = RTOL) -> bool:
-    return abs(a - b) <= rtol * max(1.0, abs(a), abs(b))
-
-
-def random_problem(seed: int, S: int, A: int, Y: int, B: int, T: int, *, peaked: bool = False,
-                   floor: float = 1e-3):
-    """A random Environment (strictly positive transitions), a random TabularObservation and
-    data simulated from a random deterministic policy."""
-    rng = np.random.default_rng(seed)
-    trans = rng.dirichlet(np.full(S, 0.5), size=(A, S))
-    trans = np.maximum(trans, floor)
-    trans /= trans.sum(-1, keepdims=True)
-    env = Environment(trans)
-    if peaked:
-        table = 0.7 * np.eye(S) + 0.3 * rng.dirichlet(np.ones(S), size=S)
-    else:
-        table = rng.dirichlet(np.ones(Y), size=S)
-    model = PolicyRecognition(env, TabularObservation(table))
-    policy = torch.as_tensor(rng.integers(0, A, size=S))
-    demos = model.simulate(policy, B, T, seed=seed)
-    return model, demos, policy
 
 
 def assert_monotone(history: list[float]) -> None:
@@ -75,7 +53,7 @@ def assert_monotone(history: list[float]) -> None:
        learn_initial=st.booleans(), use_prior=st.booleans())
 def test_em_never_decreases_and_reports_its_likelihood(seed, S, A, Y, B, T, learn_initial,
                                                       use_prior):
-    model, demos, _ = random_problem(seed, S, A, Y, B, T)
+    model, demos, _ = positive_problem(seed, S, A, Y, B, T)
     prior = None
     if use_prior:
         rng = np.random.default_rng(seed + 1)
@@ -88,24 +66,24 @@ def test_em_never_decreases_and_reports_its_likelihood(seed, S, A, Y, B, T, lear
     assert_monotone(result.history)
     if not learn_initial:
         assert_monotone(result.soft_history)
-    fitted = model.with_initial(result.initial) if learn_initial else model
-    if not learn_initial:
-        assert torch.equal(result.initial, model.initial)
-    else:
+    if learn_initial:
         assert result.initial.sum().item() == pytest.approx(1.0, abs=1e-12)
         assert (result.initial >= 0).all()
-    ll = float(fitted.log_likelihood(demos, result.policy).sum())
+    ll = float(result.model.log_likelihood(demos, result.policy).sum())
     assert rel_close(result.log_likelihood, ll, 1e-12)
     log_prior = (prior or priors.Uniform()).log_prob(result.policy, A)
     assert rel_close(result.log_posterior, ll + log_prior, 1e-12)
     # the best restart is returned; its last objective is the best one it saw
     assert len(result.restarts) == 2
-    assert result.log_posterior == max(result.restarts)
+    if result.search == "em":
+        assert result.log_posterior == max(result.restarts)
+    else:  # enumeration beat every restart (it runs on these tiny problems)
+        assert result.log_posterior > max(result.restarts)
     assert rel_close(max(result.history), result.log_posterior, 1e-12)
 
 
 def test_em_with_learned_initial_history_is_monotone():
-    model, demos, _ = random_problem(3, 4, 3, 3, 6, 8)
+    model, demos, _ = positive_problem(3, 4, 3, 3, 6, 8)
     result = em(model, demos, learn_initial=True, soft_iter=30, n_restarts=3, seed=1)
     assert_monotone(result.soft_history)
     assert_monotone(result.history)
@@ -114,30 +92,95 @@ def test_em_with_learned_initial_history_is_monotone():
 # ------------------------------------------------------------------------------- vs brute force
 
 
-@pytest.mark.parametrize("seed", range(10))
-def test_em_reaches_the_maximum_likelihood(seed):
-    """With restarts, EM attains the brute-force maximum of log p(y | pi) on tiny problems.
-
-    The maximiser need not be unique (unvisited states tie), so the values are compared. EM is a
-    local method: with 8 restarts instead of 16, problem 2 stops 0.015 nats short.
-    """
-    rng = np.random.default_rng(1000 + seed)
-    S, A = int(rng.integers(2, 5)), int(rng.integers(2, 4))
-    model, demos, _ = random_problem(seed, S, A, S, 5, 8, peaked=True)
+@pytest.mark.parametrize("seed", range(40))
+def test_em_with_its_defaults_reaches_the_maximum_likelihood(seed):
+    """Issue 9 item 2: on random tiny problems with structural zeros in the transitions, zero
+    emissions and missing observations, EM with its defaults (one restart) attains the
+    brute-force maximum of log p(y | pi). The maximiser need not be unique (unvisited states
+    tie), so the values are compared, and the returned policy must be one of the maximisers.
+    (200 instances: the slow test below and TESTING.md.)"""
+    problem = hard_problem(seed)
+    model, demos = problem.model, problem.demos
     bf = inference.brute_force(model, demos)
     best = float(bf.log_likelihood.max())
-    result = em(model, demos, n_restarts=16, seed=0, soft_iter=20)
+    result = em(model, demos)
     assert rel_close(result.log_likelihood, best), (result.log_likelihood, best)
-    # the policy EM returns is one of the maximisers
     index = int((bf.policies == result.policy).all(-1).nonzero()[0, 0])
     assert rel_close(float(bf.log_likelihood[index]), best)
+
+
+@pytest.mark.slow
+def test_em_reaches_the_maximum_likelihood_on_200_hard_problems():
+    """The run recorded in TESTING.md: no miss, worst gap 0."""
+    gaps = []
+    for seed in range(200):
+        problem = hard_problem(seed)
+        best = float(inference.brute_force(problem.model, problem.demos).log_likelihood.max())
+        gaps.append(best - em(problem.model, problem.demos).log_likelihood)
+    assert max(gaps) <= RTOL * 100, max(gaps)
+
+
+@pytest.mark.parametrize("seed", [45, 66, 120, 165])
+def test_local_search_escapes_single_state_fixed_points(seed):
+    """On these instances hard EM with single-state polishing alone stopped below the
+    maximum (by 0.32, 0.074, 0.13 and 0.42 nats before pair moves and repair existed); the
+    local search (no enumeration) now reaches it."""
+    problem = hard_problem(seed)
+    best = float(inference.brute_force(problem.model, problem.demos).log_likelihood.max())
+    result = em(problem.model, problem.demos, search="local")
+    assert rel_close(result.log_likelihood, best)
+    assert result.search == "em"
+
+
+@pytest.mark.parametrize("seed", [33, 84])
+def test_enumeration_finds_what_the_local_search_misses(seed):
+    """Where even pair moves stop short (by 0.043 and 0.67 nats), search="auto" (the default)
+    enumerates the 3^5 and 4^4 tables and returns the optimum."""
+    problem = hard_problem(seed)
+    best = float(inference.brute_force(problem.model, problem.demos).log_likelihood.max())
+    local = em(problem.model, problem.demos, search="local")
+    assert local.log_likelihood < best - 1e-3
+    result = em(problem.model, problem.demos)
+    assert rel_close(result.log_likelihood, best) and result.search == "exhaustive"
+    assert_monotone(result.history)
+
+
+def test_em_fits_data_whose_soft_argmax_is_impossible():
+    """Issue 9 item 1: 64 of the 4096 policies explain these trajectories, but the argmax of the
+    soft phase (state 0: [.337, .327, .337, 0]) and its fallback made them impossible, so EM
+    raised ImpossibleData with 1, 5 and 20 restarts and 44 of 50 restarts ended at -inf."""
+    env = GridWorld(2, 3, slip=0)
+    model = PolicyRecognition(env, NeighborNoise(env, 0.5))
+    demos = Demonstrations([[-1, -1, 2, 1, 2, 1, -1, -1, -1, 2, 4, 1, 1, 1], [-1, -1, 2, 1, 1],
+                            [3, 0, 0, 0, 3, 1, 4, 3, 0, 1, 0], [0, 4, 2, 1]])
+    bf = inference.brute_force(model, demos)
+    assert int(torch.isfinite(bf.log_likelihood).sum()) == 64
+    best = float(bf.log_likelihood.max())
+    assert best == pytest.approx(-35.939, abs=1e-3)
+    for n_restarts in (1, 5, 20, 50):
+        result = em(model, demos, seed=0, n_restarts=n_restarts, search="local")
+        assert rel_close(result.log_likelihood, best)
+        assert all(math.isfinite(r) for r in result.restarts)  # no restart ends at -inf
+
+
+def test_kicks_keep_deterministic_data_possible():
+    """Issue 10 item 11: on slip-0 data, kicked restarts made the data impossible (8 of 10
+    ended at -inf); now every restart is repaired to a possible table."""
+    env = GridWorld(3, 3, slip=0.0)
+    model = PolicyRecognition(env, ExactObservation(env))
+    expert = goal_policy(env, (2, 2))
+    demos = model.simulate(expert, 4, 6, seed=1)
+    result = em(model, demos, n_restarts=10, seed=0)
+    assert all(math.isfinite(r) for r in result.restarts), result.restarts
+    assert result.log_likelihood == pytest.approx(float(model.log_likelihood(demos, expert)
+                                                        .sum()), abs=1e-9)
 
 
 @pytest.mark.parametrize("seed", range(3))
 def test_map_em_is_bounded_by_and_stays_at_the_brute_force_map(seed):
     """MAP-EM never reports more than the brute-force maximum of log p(y | pi) + log p(pi), and
     the brute-force MAP policy is a fixed point of hard MAP-EM."""
-    model, demos, _ = random_problem(50 + seed, 3, 3, 3, 3, 6, peaked=True)
+    model, demos, _ = positive_problem(50 + seed, 3, 3, 3, 3, 6, peaked=True)
     rng = np.random.default_rng(seed)
     prior = priors.Categorical(rng.dirichlet(np.full(3, 0.5), size=3))
     bf = inference.brute_force(model, demos, prior)
@@ -266,7 +309,7 @@ def test_learn_initial():
 
 
 def test_init_policy_starts_hard_em():
-    model, demos, policy = random_problem(7, 3, 3, 3, 4, 6)
+    model, demos, policy = positive_problem(7, 3, 3, 3, 4, 6)
     result = em(model, demos, init=policy)
     assert result.soft_history == []
     assert_monotone(result.history)
@@ -279,7 +322,7 @@ def test_init_policy_starts_hard_em():
 
 
 def test_init_table_starts_soft_em():
-    model, demos, _ = random_problem(8, 3, 2, 3, 4, 6)
+    model, demos, _ = positive_problem(8, 3, 2, 3, 4, 6)
     table = torch.tensor([[0.9, 0.1], [0.2, 0.8], [0.5, 0.5]], dtype=F64)
     result = em(model, demos, init=table, soft_iter=15)
     assert 1 <= len(result.soft_history) <= 15
@@ -288,7 +331,7 @@ def test_init_table_starts_soft_em():
 
 
 def test_seeds_make_restarts_reproducible():
-    model, demos, _ = random_problem(9, 4, 3, 3, 4, 6)
+    model, demos, _ = positive_problem(9, 4, 3, 3, 4, 6)
     a = em(model, demos, n_restarts=4, seed=3, soft_iter=15)
     b = em(model, demos, n_restarts=4, seed=3, soft_iter=15)
     c = em(model, demos, n_restarts=4, seed=4, soft_iter=15)
@@ -298,7 +341,7 @@ def test_seeds_make_restarts_reproducible():
 
 
 def test_result_fields():
-    model, demos, _ = random_problem(10, 3, 2, 2, 3, 5)
+    model, demos, _ = positive_problem(10, 3, 2, 2, 3, 5)
     result = em(model, demos, n_restarts=3, seed=0, max_iter=50)
     assert isinstance(result.converged, bool) and result.converged
     assert result.n_iter == len(result.history) <= 50
@@ -307,9 +350,18 @@ def test_result_fields():
 
 
 def test_tolerance_and_max_iter():
-    model, demos, policy = random_problem(11, 4, 3, 3, 5, 8)
-    result = em(model, demos, init=(policy + 1) % 3, max_iter=1)
-    assert result.n_iter == 1 and len(result.history) == 1
+    model, demos, policy = positive_problem(11, 4, 3, 3, 5, 8)
+    start = (policy + 1) % 3
+    result = em(model, demos, init=start, max_iter=1, polish=False, search="local")
+    assert result.n_iter == 1 and len(result.history) == 1 and not result.converged
+    full = em(model, demos, init=start, polish=False, search="local")
+    assert full.n_iter >= 3  # hard EM climbs for a few iterations from this start
+    gains = [b - a for a, b in zip(full.history, full.history[1:], strict=False)]
+    # a tolerance above the second gain stops the climb right after it
+    tol = (gains[0] + gains[1]) / 2 if gains[1] < gains[0] else gains[1] * 1.5
+    coarse = em(model, demos, init=start, polish=False, search="local", tol=tol)
+    assert coarse.converged and coarse.n_iter < full.n_iter
+    assert coarse.history == full.history[:coarse.n_iter]
 
 
 # ------------------------------------------------------------------------------- bad arguments
@@ -327,15 +379,18 @@ def test_tolerance_and_max_iter():
     (dict(init=torch.full((3, 3), 1 / 3, dtype=F64)), r"\(3, 2\)"),
     (dict(init=torch.tensor([[0.5, 0.5], [0.5, 0.5], [0.9, 0.9]], dtype=F64)), "state 2"),
     (dict(prior="uniform"), "prior"),
+    (dict(learn_initial="no"), "learn_initial"),
+    (dict(on_restart=5), "on_restart"),
+    (dict(search="everything"), "search"),
 ], ids=lambda v: str(v)[:30])
 def test_bad_arguments(kwargs, pattern):
-    model, demos, _ = random_problem(12, 3, 2, 2, 2, 4)
+    model, demos, _ = positive_problem(12, 3, 2, 2, 2, 4)
     with pytest.raises(ModelError, match=pattern):
         em(model, demos, **kwargs)
 
 
 def test_bad_model_or_data():
-    model, demos, _ = random_problem(13, 3, 2, 2, 2, 4)
+    model, demos, _ = positive_problem(13, 3, 2, 2, 2, 4)
     with pytest.raises(ModelError):
         em("model", demos)
     with pytest.raises(ModelError):
@@ -344,23 +399,10 @@ def test_bad_model_or_data():
         em(model, Demonstrations([[0, 7, 1]]))
 
 
-def test_soft_iter_zero_is_handled():
-    """Regression: soft_iter=0 reached the soft phase's result before any E-step
-    (UnboundLocalError). Either a ModelError or a fit without soft phase is acceptable."""
-    model, demos, _ = random_problem(14, 3, 2, 2, 2, 4)
-    try:
-        result = em(model, demos, soft_iter=0)
-    except ModelError:
-        return
-    assert result.soft_history == []
-    assert rel_close(result.log_likelihood,
-                     float(model.log_likelihood(demos, result.policy).sum()))
-
-
-@pytest.mark.parametrize("soft_iter", [-1, 1.5, True, "3"])
+@pytest.mark.parametrize("soft_iter", [0, -1, 1.5, True, "3"])
 def test_bad_soft_iter(soft_iter):
     """Regression: soft_iter was not validated (UnboundLocalError, TypeError)."""
-    model, demos, _ = random_problem(14, 3, 2, 2, 2, 4)
+    model, demos, _ = positive_problem(14, 3, 2, 2, 2, 4)
     with pytest.raises(ModelError, match="soft_iter"):
         em(model, demos, soft_iter=soft_iter)
 
@@ -400,3 +442,13 @@ def test_em_fails_cleanly_when_no_deterministic_policy_explains_the_data():
         inference.brute_force(model, demos)
     with pytest.raises(ModelError, match="impossible"):
         em(model, demos, n_restarts=2, seed=0, soft_iter=5)
+
+
+def test_progress_counts_restarts_not_a_guessed_number_of_e_steps(capsys):
+    """Issue 9 item 13: the bar showed 41 minutes to go, then stopped at 52 of 450 E-steps; it
+    now counts restarts (the work that is known) and reports the E-steps run so far."""
+    model, demos, _ = positive_problem(2, 3, 2, 2, 3, 5)
+    em(model, demos, n_restarts=3, seed=0, progress=True)
+    err = capsys.readouterr().err
+    assert "3/3" in err and "restart" in err and "E-steps" in err
+    assert "/450" not in err

@@ -1,9 +1,11 @@
-"""Priors and MAP-EM: brute-force optima, monotone posteriors, Potts solvers, user priors."""
+"""Priors and MAP-EM: brute-force optima (grid worlds and random problems with structural zeros),
+monotone posteriors, Potts solvers, user priors."""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
@@ -12,6 +14,7 @@ from hypothesis import strategies as st
 import inference
 import models
 from models.priors import Boltzmann, Categorical, GoalDirected, Potts, Prior, Uniform, argmax_keep
+from models.random import random_problem
 from pgm import ModelError
 
 
@@ -47,13 +50,34 @@ def priors_for(env):
 def test_map_em_reaches_the_brute_force_optimum(name, seed):
     env, model, demos = tiny_problem(seed)
     prior = priors_for(env)[name]
-    # MAP-EM is a local search: 16 restarts (kicks of the best policy) reach the MAP on these
-    # instances, 8 miss it under Potts on seed 0 by 0.47 nats
-    fit = inference.em(model, demos, prior, n_restarts=16, seed=seed)
+    fit = inference.em(model, demos, prior, seed=seed)  # the defaults: one restart
     best = map_value(model, demos, prior)
     assert fit.log_posterior == pytest.approx(best, rel=1e-9, abs=1e-9)
     assert fit.log_posterior == pytest.approx(
         fit.log_likelihood + prior.log_prob(fit.policy, model.n_actions), rel=1e-12)
+
+
+def hard_priors(model):
+    """Every prior family on a random environment without a grid: chain-graph edges."""
+    S, A = model.n_states, model.n_actions
+    edges = torch.tensor([[s, s + 1] for s in range(S - 1)])
+    rng = np.random.default_rng(S * 10 + A)
+    return {"uniform": Uniform(), "categorical": Categorical(rng.dirichlet(np.ones(A))),
+            "potts": Potts(edges, 1.0), "regions": models.priors.Regions(edges, 2, beta=0.5),
+            "goals": GoalDirected(model.env, [0, S - 1], beta=2.0)}
+
+
+@pytest.mark.parametrize("name", ["uniform", "categorical", "potts", "regions", "goals"])
+@pytest.mark.parametrize("seed", [3, 17, 29, 84])
+def test_map_em_with_its_defaults_reaches_the_map_on_hard_problems(name, seed):
+    """Structural zeros in the transitions, zero emissions, missing observations (issue 9
+    item 3: the README's claim holds with the defaults)."""
+    problem = random_problem(seed)
+    model, demos = problem.model, problem.demos
+    prior = hard_priors(model)[name]
+    best = map_value(model, demos, prior)
+    fit = inference.em(model, demos, prior)
+    assert fit.log_posterior == pytest.approx(best, rel=1e-9, abs=1e-9)
 
 
 def test_map_policy_of_brute_force_is_the_em_policy_when_unique():
@@ -62,7 +86,7 @@ def test_map_policy_of_brute_force_is_the_em_policy_when_unique():
     bf = inference.brute_force(model, demos, prior)
     top2 = bf.log_posterior.topk(2).values
     assert top2[0] - top2[1] > 1e-6  # a unique MAP on this instance
-    fit = inference.em(model, demos, prior, n_restarts=8, seed=0)
+    fit = inference.em(model, demos, prior)
     assert torch.equal(fit.policy, bf.map_policy)
 
 
@@ -74,10 +98,7 @@ def test_log_posterior_never_decreases(seed, name):
     prior = priors_for(env)[name]
     g = torch.Generator().manual_seed(seed)
     init = torch.randint(0, model.n_actions, (model.n_states,), generator=g)
-    try:
-        fit = inference.em(model, demos, prior, init=init, max_iter=30)
-    except ModelError:  # the random start makes the data impossible
-        return
+    fit = inference.em(model, demos, prior, init=init, max_iter=30)  # repaired if impossible
     history = torch.tensor(fit.history)
     assert (history[1:] - history[:-1] >= -1e-9 * history.abs()[1:].clamp(min=1)).all()
 

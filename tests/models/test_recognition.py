@@ -615,9 +615,9 @@ def test_incomplete_description():
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    (dict(n_trajectories=10**9, length=10**9), "more than"), (dict(length=10**20), "length|more than"),
-    (dict(length=1e3), "length"), (dict(length=True), "length"), (dict(n_trajectories=0),
-                                                                  "n_trajectories"),
+    (dict(n_trajectories=10**9, length=10**9), "more than"),
+    (dict(length=10**20), "length|more than"), (dict(length=1e3), "length"),
+    (dict(length=True), "length"), (dict(n_trajectories=0), "n_trajectories"),
     (dict(seed=2**64), "seed"), (dict(seed=1.5), "seed"), (dict(seed="abc"), "seed"),
     (dict(seed=-1), "seed"),
 ])

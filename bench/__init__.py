@@ -1,15 +1,17 @@
 """Benchmarks of the exact chain engine (:mod:`pgm.chain`) against its peers.
 
 Peers: hmmlearn's scaled forward-backward (C++), Pyro's TraceEnum_ELBO on the same model
-(:mod:`pgm.enum`), and a dense-matmul roofline of the engine's per-step shapes.
+(:mod:`pgm.enum`), a dense-matmul roofline of the engine's per-step shapes and, with the
+``bench-peers`` extra, dynamax (jax) and pomegranate (torch). Estimator workloads (S*) time an
+estimator against a reference (:mod:`bench.estimators`).
 
 Run ``python -m bench`` (see ``bench/README.md``); each workload runs in a fresh subprocess
 (:mod:`bench._worker`) so that its peak memory is its own. This package imports nothing heavy
 at import time: the worker sets the thread count before torch and numpy load.
 """
 
-#: Workload names in run order; the definitions live in :mod:`bench.workloads`.
-WORKLOADS = ("W1", "W2", "W3", "W4", "W5")
+#: Workload names in run order; the functions are in ``bench.workloads.WORKLOAD_FUNCTIONS``.
+WORKLOADS = ("W1", "W2", "W3", "W4", "W5", "W6", "S1")
 
 TITLES = {
     "W1": "paper scale: 20x20 GridWorld, 50 trajectories x 100 steps (E-step and EM)",
@@ -17,4 +19,6 @@ TITLES = {
     "W3": "large sparse: 100x100 GridWorld (S = 10000), 100 trajectories x 1000 steps",
     "W4": "dense: random dense chains, S = 256 and 1024, 64 trajectories x 1000 steps",
     "W5": "enumeration: S = 100 (10x10 GridWorld), one trajectory of 1000 steps vs TraceEnum",
+    "W6": "peers at S = 2500: 50x50 GridWorld, 10 trajectories x 1000 steps (log-likelihood)",
+    "S1": "sampling: posterior paths (pgm.sample_paths) against the exact marginals",
 }

@@ -23,6 +23,9 @@ from . import WORKLOADS
 from ._timing import available_cores
 
 ROOT = Path(__file__).resolve().parent.parent
+#: the packages whose versions the report names (peers included: 'not installed' when absent)
+PACKAGES = ("torch", "numpy", "scipy", "hmmlearn", "pyro-ppl", "threadpoolctl", "jax", "jaxlib",
+            "dynamax", "pomegranate")
 
 
 def _run_worker(name: str, args) -> dict:
@@ -68,8 +71,11 @@ def machine_info(threads: int) -> dict:
     except (OSError, StopIteration, ValueError):
         pass
     versions = {}
-    probe = ("import importlib.metadata as m, json; print(json.dumps({p: m.version(p) for p in "
-             "('torch', 'numpy', 'scipy', 'hmmlearn', 'pyro-ppl', 'threadpoolctl')}))")
+    probe = ("import importlib.metadata as m, json\n"
+             "def v(p):\n"
+             "    try:\n        return m.version(p)\n"
+             "    except m.PackageNotFoundError:\n        return 'not installed'\n"
+             f"print(json.dumps({{p: v(p) for p in {PACKAGES!r}}}))")
     try:
         out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                              timeout=60).stdout

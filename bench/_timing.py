@@ -23,10 +23,20 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
+#: XLA's CPU flags for one thread (jax has no thread-count setting; these stop Eigen's pool
+#: and XLA's intra-op parallelism)
+XLA_ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+
+
 def set_thread_env(n: int) -> None:
-    """Set the BLAS/OpenMP thread variables; must run before torch or numpy is imported."""
+    """Set the BLAS/OpenMP thread variables, and jax's (float64, CPU, one thread when n = 1);
+    must run before torch, numpy or jax is imported."""
     for name in _THREAD_VARS:
         os.environ[name] = str(n)
+    os.environ["JAX_ENABLE_X64"] = "1"
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    if n == 1 and XLA_ONE_THREAD not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {XLA_ONE_THREAD}".strip()
 
 
 def apply_threads(n: int) -> dict[str, Any]:
@@ -43,6 +53,7 @@ def apply_threads(n: int) -> dict[str, Any]:
                                      for p in threadpool_info()})
     except ImportError:
         info["blas_pools"] = ["threadpoolctl missing: BLAS limited by environment only"]
+    info["jax (XLA_FLAGS)"] = os.environ.get("XLA_FLAGS") or "unset: all cores"
     return info
 
 
@@ -99,9 +110,12 @@ class Timing:
     warmup: int = 0
     #: how a number that was not measured directly was obtained (None if measured)
     extrapolated: str | None = None
+    #: seconds of the first warm-up call (a jit compile shows here), None without warm-up
+    first: float | None = None
 
     def scaled(self, factor: float, how: str) -> Timing:
-        return Timing(self.seconds * factor, [r * factor for r in self.runs], self.warmup, how)
+        return Timing(self.seconds * factor, [r * factor for r in self.runs], self.warmup, how,
+                      self.first)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -117,12 +131,13 @@ def measure(fn: Callable[[], Any], repeat: int, warmup: int = 1,
     """
     result = None
     first = None
-    for _ in range(warmup):
+    for k in range(warmup):
         start = time.perf_counter()
         result = fn()
-        first = time.perf_counter() - start
+        if k == 0:
+            first = time.perf_counter() - start
         if first > budget:
-            return Timing(first, [first], 0, None), result
+            return Timing(first, [first], 0, None, first), result
     runs: list[float] = []
     for i in range(max(repeat, 1)):
         estimate = runs[0] if runs else first
@@ -131,7 +146,7 @@ def measure(fn: Callable[[], Any], repeat: int, warmup: int = 1,
         start = time.perf_counter()
         result = fn()
         runs.append(time.perf_counter() - start)
-    return Timing(statistics.median(runs), runs, warmup, None), result
+    return Timing(statistics.median(runs), runs, warmup, None, first), result
 
 
 def rel_diff(ours: float, peer: float) -> float:

@@ -107,7 +107,7 @@ class EstimatorWorkload:
 
 # ------------------------------------------------------------------------------------- S1
 def _s1_setup(cfg: Config) -> tuple[str, ChainProblem]:
-    p = gridworld(6, 2, 50) if cfg.quick else gridworld(10, 5, 200)
+    p = gridworld(6, 2, 50) if cfg.quick else gridworld(8, 4, 100)
     return p.label, p
 
 
@@ -126,7 +126,7 @@ def _s1_sampled(n: int, p: ChainProblem, cfg: Config) -> Estimate:
 
 
 def _s1_estimators(cfg: Config) -> dict[str, Callable[[Any, Config], Estimate]]:
-    sizes = (100, 1000) if cfg.quick else (100, 1000, 10000)
+    sizes = (100, 1000) if cfg.quick else (100, 1000, 4000)
     return {f"{n} posterior paths": partial(_s1_sampled, n) for n in sizes}
 
 

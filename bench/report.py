@@ -6,6 +6,11 @@ import math
 import statistics
 from typing import Any
 
+from ._timing import XLA_ONE_THREAD
+
+#: the peers of the bench-peers extra (their rows also appear in the peers section)
+PEERS = ("dynamax", "pomegranate")
+
 HEADER = ["case", "ours: engine", "ours (s)", "peer", "peer (s)", "peer/ours",
           "max rel diff (log-lik)", "other checks", "peak RSS ours / peer (MiB)"]
 
@@ -37,8 +42,10 @@ def _peak(result: dict, phase: str | None) -> str:
     return f"{result['memory'][phase]['peak']:.0f}"
 
 
-def case_rows(result: dict) -> tuple[list[list[str]], list[str]]:
-    """Table rows of a workload and its footnotes (how extrapolated numbers were obtained)."""
+def case_rows(result: dict, only: tuple[str, ...] | None = None
+              ) -> tuple[list[list[str]], list[str]]:
+    """Table rows of a workload and its footnotes (how extrapolated numbers were obtained);
+    ``only``: keep just the peers whose names start with one of these (and their cases)."""
     rows, notes = [], []
 
     def mark(timing: dict) -> str:
@@ -55,6 +62,8 @@ def case_rows(result: dict) -> tuple[list[list[str]], list[str]]:
         if len(ours.get("runs", [])) > 1:
             ours_s += f" (n={len(ours['runs'])})"
         peers = case["peers"] or [None]
+        if only is not None:
+            peers = [p for p in case["peers"] if p["peer"].startswith(only)]
         for peer in peers:
             if peer is None:
                 rows.append([case["case"], case["engine"], ours_s, "-", "-", "-", "-", "-",
@@ -119,6 +128,7 @@ def format_text(result: dict) -> str:
     out += [f"   [{i + 1}] {n}" for i, n in enumerate(notes)]
     out += ["   " + line for line in info_lines(result)]
     out += [f"   note: {n}" for n in result["notes"]]
+    out += [f"   skipped: {n}" for n in result.get("skipped", [])]
     out.append(f"   wall {result['wall_seconds']:.1f} s, peak RSS {result['peak_rss_mb']:.0f} MiB, "
                f"threads {result['threads']}")
     return "\n".join(out)
@@ -136,6 +146,7 @@ def format_markdown(result: dict) -> str:
     out += [f"- {line.strip()}" if not line.startswith("    ") else f"  - {line.strip()}"
             for line in info_lines(result)]
     out += [f"- Note: {n}" for n in result["notes"]]
+    out += [f"- Skipped: {n}" for n in result.get("skipped", [])]
     out.append(f"- Wall time of the workload process {result['wall_seconds']:.0f} s (median over "
                f"rounds), peak RSS {result['peak_rss_mb']:.0f} MiB; the per-row peaks are each "
                f"phase's own high-water mark (reset before it), inputs included.")
@@ -236,6 +247,13 @@ def targets(results: dict[str, dict]) -> list[list[str]]:
                      f"ours auto {fmt_ratio(w['cmp_ratio_auto'])}, ours dense "
                      f"{fmt_ratio(w['cmp_ratio_dense'])}",
                      _verdict(w["cmp_ratio_auto"] >= 50)])
+    if (w := m("W2")) is not None and "dynamax_loglik_ratio" in w:
+        pair = (w["dynamax_loglik_ratio"], w["dynamax_smoother_ratio"])
+        rows.append(["W2: >= 1.5x dynamax (hmm_filter, hmm_smoother without pairwise)",
+                     "dynamax not installed" if None in pair else
+                     f"log-lik {fmt_ratio(pair[0])}, smoother {fmt_ratio(pair[1])} (smoother + "
+                     f"trans_probs {fmt_ratio(w['dynamax_pairwise_ratio'])})",
+                     _verdict(None if None in pair else min(pair) >= 1.5)])
     if (w := m("W2")) is not None:
         linear = abs(w["exponent_loglik"] - 1) <= 0.15 and \
             abs(w["exponent_posterior"] - 1) <= 0.15
@@ -245,4 +263,64 @@ def targets(results: dict[str, dict]) -> list[list[str]]:
                      f"log-lik {fmt_s(w['loglik_seconds'])} s, posterior "
                      f"{fmt_s(w['posterior_seconds'])} s",
                      _verdict(w["posterior_seconds"] < 2 and w["loglik_seconds"] < 2)])
+    slowest = _slowest_peer_row(results)
+    if slowest is not None:
+        rows.append(["ahead of every dynamax and pomegranate row (W1, W2, W6)",
+                     f"slowest ratio {fmt_ratio(slowest[0])}: {slowest[1]}",
+                     _verdict(slowest[0] >= 1)])
     return rows
+
+
+def peer_rows(results: dict[str, dict]) -> list[tuple[str, dict, dict]]:
+    """(workload, case, peer) for every dynamax and pomegranate row."""
+    return [(name, case, peer) for name, result in results.items() if "error" not in result
+            for case in result["cases"] for peer in case["peers"]
+            if peer["peer"].startswith(PEERS)]
+
+
+def _slowest_peer_row(results: dict[str, dict]) -> tuple[float, str] | None:
+    rows = peer_rows(results)
+    if not rows:
+        return None
+    name, case, peer = min(rows, key=lambda row: row[2]["ratio"])
+    return peer["ratio"], f"{name} {case['case']} vs {peer['peer']}"
+
+
+# ------------------------------------------------------------------------------ peers section
+#: info keys of a workload that belong in the peers section
+_PEER_INFO = ("first call seconds", "dynamax", "torch threads changed")
+
+
+def peers_markdown(results: dict[str, dict], meta: dict) -> str:
+    """The "Peers: dynamax and pomegranate" section: every dynamax and pomegranate row, per
+    workload, with its provenance (command, date, commit, load, versions)."""
+    v = meta["versions"]
+    load = ", ".join(f"{x:.2f}" for x in meta["load_average"])
+    load_end = ", ".join(f"{x:.2f}" for x in meta.get("load_average_end", meta["load_average"]))
+    out = ["## Peers: dynamax and pomegranate", "",
+           f"From `{meta['command']}` on {meta['date']} (UTC), commit {meta['commit']}, load "
+           f"average {load} at the start and {load_end} at the end ({meta['cpu']}, "
+           f"{meta['nproc']} cores, shared). dynamax {v.get('dynamax', '?')} on jax "
+           f"{v.get('jax', '?')} (CPU, float64 by JAX_ENABLE_X64=1, one thread by XLA_FLAGS="
+           f"\"{XLA_ONE_THREAD}\" when threads = 1); pomegranate "
+           f"{v.get('pomegranate', '?')} on torch {v.get('torch', '?')}. Install them with "
+           f"`pip install '.[bench-peers]'`; without them these rows are skipped with a note. "
+           f"`peer/ours` > 1 means ours is faster; 'max rel diff (log-lik)' and the checks "
+           f"compare each peer with our engine on the same inputs (on the same share of them "
+           f"where a peer ran on a share).", ""]
+    for name, result in results.items():
+        if "error" in result:
+            continue
+        rows, notes = case_rows(result, PEERS)
+        extra = [f"- {k}: {_value(x)}" for k, x in result["info"].items()
+                 if k.startswith(_PEER_INFO)]
+        skipped = [f"- Skipped: {n}" for n in result.get("skipped", [])
+                   if n.startswith(PEERS)]
+        if not (rows or skipped):
+            continue
+        out += [f"### {name}: {result['title']}", "", f"Setup: {result['setup']}.", ""]
+        if rows:
+            out += [markdown_table(HEADER, rows), ""]
+        out += [f"[{i + 1}] {n}  " for i, n in enumerate(notes)] + ([""] if notes else [])
+        out += extra + skipped + [""]
+    return "\n".join(out).rstrip() + "\n"

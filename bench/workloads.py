@@ -269,6 +269,20 @@ def w2(cfg: Config) -> dict:
 
 
 # ------------------------------------------------------------------------------------- W5
+def _loglik_cases(r: Result, cfg: Config, p: ChainProblem, auto: str) -> tuple[dict, dict]:
+    """Our log-likelihood on dense log_obs and on sparse evidence (built inside the timed
+    call), as two cases."""
+    with r.phase("ours log-likelihood"):
+        tl, ll = measure(lambda: E.ours_loglik(p), cfg.repeat, budget=cfg.budget)
+    ll_case = r.case("log-likelihood", tl, f"auto: {auto}", ll, "ours log-likelihood")
+    with r.phase("ours log-likelihood, sparse evidence"):
+        ts, ll_s = measure(lambda: E.ours_sparse_evidence(p, counts=False), cfg.repeat,
+                           budget=cfg.budget)
+    lls_case = r.case("log-likelihood, sparse evidence", ts, f"auto: {auto}, pgm.SparseEvidence",
+                      ll_s, "ours log-likelihood, sparse evidence")
+    return ll_case, lls_case
+
+
 def _w5_enum(r: Result, cfg: Config, p: ChainProblem, T: int, ll: float, stats,
              ll_cases: tuple[dict, ...], e_cases: tuple[dict, ...]) -> None:
     """TraceEnum's log-likelihood and E-step as peers (on a shorter T, scaled, when the full
@@ -307,19 +321,11 @@ def w5(cfg: Config) -> dict:
     p = gridworld(10, 1, T)
     r = Result("W5", cfg, p.label)
     auto = kind(p.log_trans("auto"))
-    with r.phase("ours log-likelihood"):
-        tl, ll = measure(lambda: E.ours_loglik(p), cfg.repeat, budget=cfg.budget)
-    ll_case = r.case("log-likelihood", tl, f"auto: {auto}", ll, "ours log-likelihood")
+    ll_case, lls_case = _loglik_cases(r, cfg, p, auto)
     with r.phase("ours E-step"):
         te, stats = measure(lambda: E.chain_estep(p), cfg.repeat, budget=cfg.budget)
     e_case = r.case("E-step (expected counts)", te, f"expected_counts(engine='chain'), {auto}",
                     stats.log_likelihood, "ours E-step")
-    with r.phase("ours log-likelihood, sparse evidence"):
-        tls, ll_s = measure(lambda: E.ours_sparse_evidence(p, counts=False), cfg.repeat,
-                            budget=cfg.budget)
-    lls_case = r.case("log-likelihood, sparse evidence", tls,
-                      f"auto: {auto}, pgm.SparseEvidence", ll_s,
-                      "ours log-likelihood, sparse evidence")
     with r.phase("ours E-step, sparse evidence"):
         tes, stats_s = measure(lambda: E.ours_sparse_evidence(p), cfg.repeat,
                                budget=cfg.budget)
@@ -327,7 +333,7 @@ def w5(cfg: Config) -> dict:
                      f"pgm.expected_counts, {auto}, pgm.SparseEvidence",
                      float(stats_s.log_likelihood.sum()), "ours E-step, sparse evidence")
 
-    _w5_enum(r, cfg, p, T, ll, stats, (ll_case, lls_case), (e_case, es_case))
+    _w5_enum(r, cfg, p, T, ll_case["log_lik"], stats, (ll_case, lls_case), (e_case, es_case))
     r.note("The sparse-evidence rows run the same exact recursions on pgm.SparseEvidence (the "
            "states each NeighborNoise symbol allows, built inside the timed call); "
            "PolicyRecognition.log_likelihood and inference.em use it for this model, so they "
@@ -341,23 +347,12 @@ def w5(cfg: Config) -> dict:
     return r.data
 
 
-WORKLOAD_FUNCTIONS = {"W1": w1, "W2": w2, "W3": w3, "W4": w4, "W5": w5}
-
-
 # ------------------------------------------------------------------------------------- W6
 def w6(cfg: Config) -> dict:
     n, B, T = (10, 3, 100) if cfg.quick else (50, 10, 1000)
     p = gridworld(n, B, T, fast=True)
     r = Result("W6", cfg, p.label)
-    auto = kind(p.log_trans("auto"))
-    with r.phase("ours log-likelihood"):
-        tl, ll = measure(lambda: E.ours_loglik(p), cfg.repeat, budget=cfg.budget)
-    ll_case = r.case("log-likelihood (forward)", tl, f"auto: {auto}", ll, "ours log-likelihood")
-    with r.phase("ours log-likelihood, sparse evidence"):
-        ts, ll_s = measure(lambda: E.ours_sparse_evidence(p, counts=False), cfg.repeat,
-                           budget=cfg.budget)
-    lls_case = r.case("log-likelihood, sparse evidence", ts, f"auto: {auto}, pgm.SparseEvidence",
-                      ll_s, "ours log-likelihood, sparse evidence")
+    ll_case, lls_case = _loglik_cases(r, cfg, p, kind(p.log_trans("auto")))
     whole = Share.of(p)
     part = Share.of(p, T=T // 4)  # the dense peers: a (B, S) @ (S, S) product a step
     run_peers(r, cfg, [(pomegranate_peer("sparse", "forward"), [ll_case, lls_case], whole),

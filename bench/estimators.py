@@ -76,21 +76,23 @@ def _engine(fn: Callable) -> str:
 @dataclass
 class EstimatorWorkload:
     """A workload of estimator rows: ``setup(cfg) -> (label, problem)``, the ``reference``
-    (timed once, no warm-up), and ``estimators`` by row name (each timed like our engine:
-    ``cfg.repeat`` runs after a warm-up; the last run's estimate is scored)."""
+    (timed once, after ``reference_warmup`` untimed calls: 0 for a long run), and
+    ``estimators(cfg)`` by row name (each timed like our engine: ``cfg.repeat`` runs after a
+    warm-up; the last run's estimate is scored)."""
 
     name: str
     setup: Callable[[Config], tuple[str, Any]]
     reference: Callable[[Any, Config], Estimate]
     reference_label: str
     estimators: Callable[[Config], dict[str, Callable[[Any, Config], Estimate]]]
+    reference_warmup: int = 0
 
     def __call__(self, cfg: Config) -> dict:
         label, problem = self.setup(cfg)
         r = Result(self.name, cfg, label)
         with r.phase("reference"):
-            t_ref, ref = measure(lambda: self.reference(problem, cfg), 1, warmup=0,
-                                 budget=cfg.budget)
+            t_ref, ref = measure(lambda: self.reference(problem, cfg), 1,
+                                 warmup=self.reference_warmup, budget=cfg.budget)
         r.info["reference"] = self.reference_label
         for name, fn in self.estimators(cfg).items():
             with r.phase(name):
@@ -132,5 +134,5 @@ def _s1_estimators(cfg: Config) -> dict[str, Callable[[Any, Config], Estimate]]:
 
 ESTIMATOR_WORKLOADS: dict[str, EstimatorWorkload] = {
     "S1": EstimatorWorkload("S1", _s1_setup, _s1_exact, "exact marginals (forward-backward)",
-                            _s1_estimators),
+                            _s1_estimators, reference_warmup=1),
 }

@@ -41,8 +41,16 @@ def test_share_scales_time_and_reruns_ours_on_the_share():
     assert whole.timing(Timing(0.5, [0.5])).extrapolated is None
 
 
-def test_pomegranate_sparse_float64_patch():
-    pytest.importorskip("pomegranate")
+@pytest.fixture
+def pomegranate():
+    """pomegranate imported, with torch's thread count restored afterwards (importing it starts
+    numba's OpenMP pool, which resets torch's intra-op threads)."""
+    n = torch.get_num_threads()
+    yield pytest.importorskip("pomegranate")
+    torch.set_num_threads(n)
+
+
+def test_pomegranate_sparse_float64_patch(pomegranate):
     from bench.peers import pomegranate_peer
 
     p = gridworld(5, 3, 40, seed=1)
@@ -57,3 +65,36 @@ def test_pomegranate_sparse_float64_patch():
     from pomegranate.hmm import sparse_hmm
 
     assert sparse_hmm.torch is torch  # the patch is undone after each call
+
+
+def test_pomegranate_dense_needs_double(pomegranate):
+    """Why bench casts DenseHMM with .double(): its dtype follows a float32 buffer, so its
+    backward pass (and the marginals) ran in float32."""
+    from pomegranate.distributions import Categorical
+    from pomegranate.hmm import DenseHMM
+
+    p = gridworld(5, 3, 40, seed=2)
+    ours = pgm.forward_backward(*p.potentials()).state_marginals
+    S = p.init.shape[0]
+    diffs = []
+    for cast in (False, True):
+        m = DenseHMM([Categorical(np.full((1, 2), 0.5)) for _ in range(S)],
+                     edges=p.dense_probs(), starts=p.init, ends=np.ones(S))
+        m = m.double() if cast else m
+        _, r, _, _, _ = m.forward_backward(emissions=p.log_obs)
+        diffs.append(float((r.exp() - ours).abs().max()))
+    assert diffs[0] > 1e-9 and diffs[1] < 1e-12
+
+
+def test_a_missing_peer_is_skipped_with_a_note():
+    from bench.harness import Config, Result
+    from bench.peer_rows import Peer, run_peer
+
+    p = gridworld(3, 1, 5)
+    r = Result("W1", Config(repeat=1), p.label)
+    case = r.case("log-likelihood", Timing(1.0, [1.0]), "auto", 0.0)
+    peer = Peer("absent peer", lambda share: (lambda: 0.0), package="no_such_package_q7")
+    assert run_peer(r, [case], peer, Share.of(p), Config(repeat=1)) is None
+    assert case["peers"] == []
+    assert r.data["skipped"] == [
+        "absent peer: no_such_package_q7 not installed (pip install '.[bench-peers]')"]

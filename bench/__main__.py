@@ -141,6 +141,47 @@ def write_markdown(path: Path, results: dict[str, dict], meta: dict,
     path.write_text("\n".join(lines).rstrip() + "\n")
 
 
+def _load(paths: list[Path]) -> dict:
+    """Saved raw results; several files: their rounds are merged (the first file's meta)."""
+    raw = {"rounds": [], "meta": None}
+    for path in paths:
+        saved = json.loads(path.read_text())
+        raw["rounds"] += saved["rounds"]
+        raw["meta"] = raw["meta"] or saved["meta"]
+    raw["meta"]["rounds"] = len(raw["rounds"])
+    return raw
+
+
+def _measure(args, names: list[str], argv: list[str] | None) -> dict:
+    """Run ``names`` for ``args.rounds`` rounds, each workload in a fresh worker process;
+    {"meta": machine and command, "rounds": [{name: result}]} (saved after every round)."""
+    from .report import format_text
+
+    command = "python -m bench " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
+    meta = machine_info(args.threads)
+    meta.update(command=command.strip(), quick=args.quick, rounds=args.rounds,
+                date=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M"))
+    print(f"bench: {', '.join(names)}; {'quick; ' if args.quick else ''}repeat {args.repeat}, "
+          f"threads {args.threads}, rounds {args.rounds}; {meta['cpu']}, nproc "
+          f"{meta['nproc']}, load {meta['load_average'][0]:.2f}", flush=True)
+    raw = {"meta": meta, "rounds": []}
+    start = time.perf_counter()
+    for k in range(args.rounds):
+        one = {}
+        for name in names:
+            print(f"-- round {k + 1}/{args.rounds}: {name}", file=sys.stderr, flush=True)
+            one[name] = _run_worker(name, args)
+            print(format_text(one[name]), flush=True)
+        raw["rounds"].append(one)
+        if args.save_json:
+            args.save_json.write_text(json.dumps(raw))
+    meta["load_average_end"] = os.getloadavg()
+    meta["seconds"] = time.perf_counter() - start
+    if args.save_json:
+        args.save_json.write_text(json.dumps(raw))
+    return raw
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -172,37 +213,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from .report import format_text, merge_rounds, targets, text_table
 
-    if args.from_json:
-        raw = {"rounds": [], "meta": None}
-        for path in args.from_json:
-            saved = json.loads(path.read_text())
-            raw["rounds"] += saved["rounds"]
-            raw["meta"] = raw["meta"] or saved["meta"]
-        meta = raw["meta"]
-        meta["rounds"] = len(raw["rounds"])
-    else:
-        command = "python -m bench " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
-        meta = machine_info(args.threads)
-        meta.update(command=command.strip(), quick=args.quick, rounds=args.rounds,
-                    date=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M"))
-        print(f"bench: {', '.join(names)}; {'quick; ' if args.quick else ''}repeat {args.repeat}, "
-              f"threads {args.threads}, rounds {args.rounds}; {meta['cpu']}, nproc "
-              f"{meta['nproc']}, load {meta['load_average'][0]:.2f}", flush=True)
-        raw = {"meta": meta, "rounds": []}
-        start = time.perf_counter()
-        for k in range(args.rounds):
-            one = {}
-            for name in names:
-                print(f"-- round {k + 1}/{args.rounds}: {name}", file=sys.stderr, flush=True)
-                one[name] = _run_worker(name, args)
-                print(format_text(one[name]), flush=True)
-            raw["rounds"].append(one)
-            if args.save_json:
-                args.save_json.write_text(json.dumps(raw))
-        meta["load_average_end"] = os.getloadavg()
-        meta["seconds"] = time.perf_counter() - start
-        if args.save_json:
-            args.save_json.write_text(json.dumps(raw))
+    raw = _load(args.from_json) if args.from_json else _measure(args, names, argv)
+    meta = raw["meta"]
     meta.setdefault("load_average_end", meta["load_average"])
     results = {}
     for name in WORKLOADS:

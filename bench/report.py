@@ -247,13 +247,6 @@ def targets(results: dict[str, dict]) -> list[list[str]]:
                      f"ours auto {fmt_ratio(w['cmp_ratio_auto'])}, ours dense "
                      f"{fmt_ratio(w['cmp_ratio_dense'])}",
                      _verdict(w["cmp_ratio_auto"] >= 50)])
-    if (w := m("W2")) is not None and "dynamax_loglik_ratio" in w:
-        pair = (w["dynamax_loglik_ratio"], w["dynamax_smoother_ratio"])
-        rows.append(["W2: >= 1.5x dynamax (hmm_filter, hmm_smoother without pairwise)",
-                     "dynamax not installed" if None in pair else
-                     f"log-lik {fmt_ratio(pair[0])}, smoother {fmt_ratio(pair[1])} (smoother + "
-                     f"trans_probs {fmt_ratio(w['dynamax_pairwise_ratio'])})",
-                     _verdict(None if None in pair else min(pair) >= 1.5)])
     if (w := m("W2")) is not None:
         linear = abs(w["exponent_loglik"] - 1) <= 0.15 and \
             abs(w["exponent_posterior"] - 1) <= 0.15
@@ -263,6 +256,19 @@ def targets(results: dict[str, dict]) -> list[list[str]]:
                      f"log-lik {fmt_s(w['loglik_seconds'])} s, posterior "
                      f"{fmt_s(w['posterior_seconds'])} s",
                      _verdict(w["posterior_seconds"] < 2 and w["loglik_seconds"] < 2)])
+    return rows + _peer_targets(results, m("W2"))
+
+
+def _peer_targets(results: dict[str, dict], w2: dict | None) -> list[list[str]]:
+    """The targets against dynamax and pomegranate (issue 16)."""
+    rows = []
+    if w2 is not None and "dynamax_loglik_ratio" in w2:
+        pair = (w2["dynamax_loglik_ratio"], w2["dynamax_smoother_ratio"])
+        rows.append(["W2: >= 1.5x dynamax (hmm_filter, hmm_smoother without pairwise)",
+                     "dynamax not installed" if None in pair else
+                     f"log-lik {fmt_ratio(pair[0])}, smoother {fmt_ratio(pair[1])} (smoother + "
+                     f"trans_probs {fmt_ratio(w2['dynamax_pairwise_ratio'])})",
+                     _verdict(None if None in pair else min(pair) >= 1.5)])
     slowest = _slowest_peer_row(results)
     if slowest is not None:
         rows.append(["ahead of every dynamax and pomegranate row (W1, W2, W6)",

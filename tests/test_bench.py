@@ -1,0 +1,100 @@
+"""The benchmark harness's own arithmetic (bench/ is not the library, but its numbers are
+reported): estimator errors, shares of a problem, and the float64 patch of pomegranate."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import pgm
+from bench._timing import Timing
+from bench.estimators import Estimate, errors
+from bench.peer_rows import Share
+from bench.problems import gridworld
+
+
+def test_errors_scalar_and_array():
+    e = errors(Estimate(1.3, 0.3, {"ESS": 10.0}), Estimate(1.0, 0.4))
+    assert e["|error|"] == pytest.approx(0.3)
+    assert e["error / stderr"] == pytest.approx(0.3 / 0.5)  # sqrt(0.3^2 + 0.4^2) = 0.5
+    assert e["ESS"] == 10.0
+    a = errors(Estimate(np.array([0.1, 0.5, 0.0]), np.array([0.1, 0.2, 0.0])),
+               Estimate(np.array([0.0, 0.9, 0.0])))
+    assert a["max |error|"] == pytest.approx(0.4)
+    # the zero-stderr entry is left out of the RMS: sqrt((1^2 + 2^2) / 2)
+    assert a["RMS error / stderr"] == pytest.approx(math.sqrt(2.5))
+    assert "RMS error / stderr" not in errors(Estimate(np.ones(2)), Estimate(np.zeros(2)))
+
+
+def test_share_scales_time_and_reruns_ours_on_the_share():
+    p = gridworld(4, 6, 20, seed=3)
+    share = Share.of(p, n=2, T=5)
+    assert (share.n, share.T, share.scale, share.whole) == (2, 5, 12.0, False)
+    t = share.timing(Timing(0.5, [0.5]))
+    assert t.seconds == pytest.approx(6.0) and "x12" in t.extrapolated
+    log_init, log_trans, log_obs, _ = p.potentials()
+    direct = pgm.log_likelihood(log_init, log_trans, log_obs[:2, :5].contiguous())
+    assert share.ours_log_lik == pytest.approx(float(direct.sum()), rel=1e-12)
+    whole = Share.of(p, n=100)  # clipped to the problem: the whole, timing unscaled
+    assert whole.whole and whole.ours_log_lik is None
+    assert whole.timing(Timing(0.5, [0.5])).extrapolated is None
+
+
+@pytest.fixture
+def pomegranate():
+    """pomegranate imported, with torch's thread count restored afterwards (importing it starts
+    numba's OpenMP pool, which resets torch's intra-op threads)."""
+    n = torch.get_num_threads()
+    yield pytest.importorskip("pomegranate")
+    torch.set_num_threads(n)
+
+
+def test_pomegranate_sparse_float64_patch(pomegranate):
+    from bench.peers import pomegranate_peer
+
+    p = gridworld(5, 3, 40, seed=1)
+    ours = float(pgm.log_likelihood(*p.potentials()).sum())
+    share = Share.of(p)
+    diffs = {}
+    for kind in ("sparse", "sparse32", "dense"):
+        out = pomegranate_peer(kind, "forward").prepare(share)()
+        diffs[kind] = abs(float(out.sum()) - ours) / abs(ours)
+    assert diffs["sparse"] < 1e-12 and diffs["dense"] < 1e-12
+    assert diffs["sparse32"] > 1e-9  # stock SparseHMM computes its messages in float32
+    from pomegranate.hmm import sparse_hmm
+
+    assert sparse_hmm.torch is torch  # the patch is undone after each call
+
+
+def test_pomegranate_dense_needs_double(pomegranate):
+    """Why bench casts DenseHMM with .double(): its dtype follows a float32 buffer, so its
+    backward pass (and the marginals) ran in float32."""
+    from pomegranate.distributions import Categorical
+    from pomegranate.hmm import DenseHMM
+
+    p = gridworld(5, 3, 40, seed=2)
+    ours = pgm.forward_backward(*p.potentials()).state_marginals
+    S = p.init.shape[0]
+    diffs = []
+    for cast in (False, True):
+        m = DenseHMM([Categorical(np.full((1, 2), 0.5)) for _ in range(S)],
+                     edges=p.dense_probs(), starts=p.init, ends=np.ones(S))
+        m = m.double() if cast else m
+        _, r, _, _, _ = m.forward_backward(emissions=p.log_obs)
+        diffs.append(float((r.exp() - ours).abs().max()))
+    assert diffs[0] > 1e-9 and diffs[1] < 1e-12
+
+
+def test_a_missing_peer_is_skipped_with_a_note():
+    from bench.harness import Config, Result
+    from bench.peer_rows import Peer, run_peer
+
+    p = gridworld(3, 1, 5)
+    r = Result("W1", Config(repeat=1), p.label)
+    case = r.case("log-likelihood", Timing(1.0, [1.0]), "auto", 0.0)
+    peer = Peer("absent peer", lambda share: (lambda: 0.0), package="no_such_package_q7")
+    assert run_peer(r, [case], peer, Share.of(p), Config(repeat=1)) is None
+    assert case["peers"] == []
+    assert r.data["skipped"] == [
+        "absent peer: no_such_package_q7 not installed (pip install '.[bench-peers]')"]

@@ -131,10 +131,11 @@ def enum_estep(problem: ChainProblem):
 
 
 def chain_estep(problem: ChainProblem):
-    from inference.em import expected_counts
-
-    return expected_counts(problem.model, problem.demos, problem.policy, engine="chain",
-                           log_obs=problem.log_obs)
+    """The fast engine's E-step on the dense log_obs, projected to the model's statistics (the
+    counterpart of enum_estep)."""
+    counts = pgm.expected_counts(problem.log_init, problem.log_trans("auto"), problem.log_obs,
+                                 problem.lengths)
+    return problem.model.project(counts, problem.model.action_table(problem.policy))
 
 
 # ---------------------------------------------------------------- roofline

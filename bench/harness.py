@@ -97,7 +97,7 @@ def ratio(case: dict, peer: str) -> float | None:
 
 class CallCounter:
     """Counts and times calls of pgm.expected_counts / pgm.log_likelihood (patched in place:
-    inference.em and inference.scoring look them up on the pgm module at call time)."""
+    models.chains looks them up on the pgm module at call time)."""
 
     names = ("expected_counts", "log_likelihood")
 

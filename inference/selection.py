@@ -228,6 +228,15 @@ def _make(make_prior, value) -> Prior | None:
     return prior
 
 
+def _splits(demos: Demonstrations, folds: list[list[int]]):
+    """(training, held-out) demonstrations of each fold."""
+    out = []
+    for fold in folds:
+        held = set(fold)
+        out.append((demos[[b for b in range(len(demos)) if b not in held]], demos[fold]))
+    return out
+
+
 def cross_validate(model: PolicyModel, demos: Demonstrations,
                    make_prior: Callable[[object], Prior | None], values: Sequence, *,
                    n_folds: int = 5, seed: int | None = None, progress: bool = False,
@@ -269,11 +278,7 @@ def cross_validate(model: PolicyModel, demos: Demonstrations,
     fold_steps = np.array([int(lengths[f].sum()) for f in folds], dtype=np.int64)
     scores = np.zeros((V, K))
     n_impossible = np.zeros((V, K), dtype=np.int64)
-    splits = []
-    for fold in folds:
-        held = set(fold)
-        train = [b for b in range(len(demos)) if b not in held]
-        splits.append((demos[train], demos[fold]))
+    splits = _splits(demos, folds)
     with tqdm(total=V * K, disable=not progress, desc="cross-validation", unit="fit",
               leave=False) as bar:
         for i, value in enumerate(values):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import os
@@ -176,10 +177,10 @@ def test_failed_csv_write_leaves_existing_file_untouched(tmp_path, monkeypatch):
     discrete().save(path)
     before = path.read_bytes()
 
-    def broken(self):
+    def broken(*args, **kwargs):
         raise KeyboardInterrupt  # a BaseException, not an Exception
 
-    monkeypatch.setattr(Demonstrations, "_csv_text", broken)
+    monkeypatch.setattr(csv, "writer", broken)
     with pytest.raises(KeyboardInterrupt):
         continuous().save(path)
     assert path.read_bytes() == before

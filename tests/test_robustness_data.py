@@ -96,14 +96,14 @@ def test_npz_with_an_encrypted_entry(tmp_path):
     blob = bytearray(path.read_bytes())
     blob[blob.index(b"PK\x01\x02") + 8] |= 1  # central directory: "encrypted"
     path.write_bytes(bytes(blob))
-    with pytest.raises(ModelError, match="not a readable demonstrations .npz"):
+    with pytest.raises(ModelError, match="not a readable"):
         Demonstrations.load(path)
 
 
 @pytest.mark.parametrize("arrays, needle", [
-    ({"lengths": np.array(["a"])}, r"lengths\[0\] must be an integer"),
-    ({"lengths": np.array([1.5, 0.5])}, r"lengths\[0\] must be an integer"),
-    ({"lengths": np.array([2 + 0j])}, r"lengths\[0\] must be an integer"),
+    ({"lengths": np.array(["a"])}, r"'lengths' array has dtype <U1"),
+    ({"lengths": np.array([1.5, 0.5])}, r"'lengths' array has dtype float64"),
+    ({"lengths": np.array([2 + 0j])}, r"'lengths' array has dtype complex128"),
     ({"lengths": np.array([2**62] * 4)}, r"lengths\[0\] must be an integer in 1..2"),
     ({"lengths": np.array([[2]])}, "disagree"),
     ({"observations": np.array(3), "lengths": np.array([1])}, "single value"),
@@ -119,7 +119,7 @@ def test_npz_with_corrupt_arrays(tmp_path, arrays, needle):
 def test_csv_observation_that_is_no_int64_symbol(tmp_path, cell):
     path = tmp_path / "d.csv"
     path.write_text(f"trajectory,time,observation\n0,0,{cell}\n")
-    with pytest.raises(ModelError, match="line 2: observation .* is not an integer symbol"):
+    with pytest.raises(ModelError, match=r"line 2, column 3 \(observation\): observation .* is not an integer symbol"):
         Demonstrations.load(path)
 
 

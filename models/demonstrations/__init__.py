@@ -1,21 +1,17 @@
 """Demonstrations: the observed trajectories (and, for simulated data, the hidden truth).
 
-Files: ``.npz`` (arrays plus a JSON header, loaded without pickle) or ``.csv`` with columns
-``trajectory,time,observation`` (``y0,y1,...`` for vector observations) and optional
-``state,action``; a first comment line ``# pgm {json}`` carries the metadata, e.g. the model
-description that lets ``pgm fit`` run on the file alone. Writes are atomic (temporary file,
-then rename).
+Files: ``.npz`` (arrays plus a JSON header, loaded without pickle; :mod:`.npzfile`) or
+``.csv`` with columns ``trajectory,time,observation`` (``y0,y1,...`` for vector observations)
+and optional ``state,action``; a first comment line ``# pgm {json}`` carries the metadata, e.g.
+the model description that lets ``pgm fit`` run on the file alone (:mod:`.csvfile`). Writes are
+atomic (:func:`pgm.files.atomic_write`); reads accept regular files only, bounded in size.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import os
-import tempfile
-import zipfile
-import zlib
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -25,57 +21,14 @@ from torch import Tensor
 
 from pgm.checks import as_int64, integer
 from pgm.errors import ModelError
+from pgm.files import atomic_write
 
-__all__ = ["Demonstrations", "atomic_write"]
+from .csvfile import csv_text, parse_meta, read_csv
+from .npzfile import read_npz, write_npz
 
-_CSV_MAGIC = "# pgm "
+__all__ = ["Demonstrations", "atomic_write"]  # atomic_write: re-exported from pgm.files
 
-
-def atomic_write(path: str | os.PathLike, write) -> None:
-    """Call ``write(file_object)`` on a temporary file beside ``path``, then rename it over."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".",
-                               prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _parse_meta(text: str, where: str) -> dict:
-    """The metadata dict stored as JSON ``text`` in a file; ModelError naming ``where`` if it is
-    corrupt (bad JSON, nesting too deep, integers of over 4300 digits) or not a JSON object."""
-    try:
-        meta = json.loads(text)
-    except (ValueError, RecursionError) as exc:  # ValueError includes JSONDecodeError
-        raise ModelError(f"{where}: corrupt metadata ({type(exc).__name__}: {exc})") from exc
-    if not isinstance(meta, dict):
-        raise ModelError(f"{where}: corrupt metadata (a JSON {type(meta).__name__}, expected an "
-                         f"object {{...}})")
-    return meta
-
-
-def _symbol(cell: str, value: float, where: str) -> int:
-    """The discrete observation in a CSV ``cell`` (``value``: its float): the int64 it spells,
-    or -1 (missing) for an empty or NaN cell; ModelError naming ``where`` otherwise."""
-    if value != value:
-        return -1
-    try:
-        symbol = int(cell)  # exact, unlike int(value) beyond 2**53
-    except ValueError:  # "3.0", "1e3", "inf", "0.5"
-        symbol = int(value) if value.is_integer() else None
-    if symbol is None or not -(2**63) <= symbol < 2**63:
-        raise ModelError(f"{where}: observation {cell!r} is not an integer symbol in int64 "
-                         f"(0..Y-1, or -1 / empty for missing)")
-    return symbol
-
+_INT64_MAX = 2**63 - 1
 
 def _trajectories(seqs, what: str) -> list:
     """The list of per-trajectory sequences ``seqs`` (ModelError if it is not iterable)."""
@@ -89,11 +42,32 @@ def _trajectories(seqs, what: str) -> list:
                          f"trajectories") from exc
 
 
-def _as_sequence(x, trajectory: int, what: str) -> Tensor:
+def _array(x, trajectory: int, what: str) -> np.ndarray:
+    """``x`` as a numpy array; a tensor is detached (``requires_grad`` is dropped: the data are
+    constants) and copied to the CPU; sparse and meta tensors are refused."""
+    if isinstance(x, Tensor):
+        if x.layout != torch.strided or x.is_meta:
+            raise ModelError(f"trajectory {trajectory}: {what} is a {x.layout} tensor on "
+                             f"{x.device}; pass a dense tensor with values (x.to_dense())")
+        x = x.detach().cpu()
+        x = (x.double() if x.dtype == torch.bfloat16 else x).numpy()
     try:
-        t = torch.as_tensor(np.asarray(x))
-    except (TypeError, ValueError) as exc:
+        arr = np.asarray(x)
+    except (TypeError, ValueError, RuntimeError) as exc:
         raise ModelError(f"trajectory {trajectory}: {what} is not a numeric array") from exc
+    if arr.dtype.kind == "u" and arr.size and int(arr.max()) > _INT64_MAX:
+        t = int(np.argmax(arr.reshape(len(arr), -1).max(-1) > _INT64_MAX))
+        raise ModelError(f"trajectory {trajectory}, step {t}: {what} holds an unsigned value "
+                         f"beyond the int64 range")
+    return arr
+
+
+def _as_sequence(x, trajectory: int, what: str) -> Tensor:
+    arr = _array(x, trajectory, what)
+    if arr.dtype == object or arr.dtype.kind not in "biufc":
+        raise ModelError(f"trajectory {trajectory}: {what} is not a numeric array (dtype "
+                         f"{arr.dtype})")
+    t = torch.as_tensor(arr.astype(np.int64) if arr.dtype.kind == "u" else arr)
     if t.dim() == 0:
         raise ModelError(f"trajectory {trajectory}: {what} is the single number {x!r}, not a "
                          f"sequence over time steps; pass one sequence per trajectory, e.g. "
@@ -227,8 +201,9 @@ class Demonstrations:
                 f"{'with' if self.states is not None else 'no'} true states)")
 
     # ----------------------------------------------------------------------------- files
-    def save(self, path: str | os.PathLike) -> None:
-        """Write to ``.npz`` or ``.csv`` (by suffix), atomically."""
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write to ``.npz`` or ``.csv`` (by suffix), atomically; returns the file written (the
+        target of ``path`` when it is a symbolic link)."""
         path = Path(path)
         if path.suffix == ".npz":
             arrays = {"observations": torch.cat(self.observations).numpy(),
@@ -238,51 +213,56 @@ class Demonstrations:
                 seqs = getattr(self, name)
                 if seqs is not None:
                     arrays[name] = torch.cat(seqs).numpy()
-            atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
-        elif path.suffix == ".csv":
-            atomic_write(path, lambda f: f.write(self._csv_text().encode()))
-        else:
-            raise ModelError(f"unknown demonstrations format {path.suffix!r} for {path}; use "
-                             f".npz or .csv")
-
-    def _csv_text(self) -> str:
-        out = io.StringIO()
-        out.write(_CSV_MAGIC + json.dumps(self.meta) + "\n")
-        writer = csv.writer(out, lineterminator="\n")
-        value_cols = ["observation"] if self.discrete else \
-            [f"y{i}" for i in range(self.observations[0].shape[1])]
-        truth = [n for n in ("state", "action") if getattr(self, n + "s") is not None]
-        writer.writerow(["trajectory", "time", *value_cols, *truth])
-        for b, y in enumerate(self.observations):
-            for t in range(len(y)):
-                values = [int(y[t])] if self.discrete else [repr(float(v)) for v in y[t]]
-                extra = [int(getattr(self, n + "s")[b][t]) for n in truth]
-                writer.writerow([b, t, *values, *extra])
-        return out.getvalue()
-
-    @classmethod
-    def load(cls, path: str | os.PathLike) -> Demonstrations:
-        """Read a file written by :meth:`save` (or a hand-made CSV with the same columns)."""
-        path = Path(path)
-        if not path.exists():
-            raise ModelError(f"no such demonstrations file: {path}")
-        if path.suffix == ".npz":
-            return cls._load_npz(path)
+            return write_npz(path, arrays)
         if path.suffix == ".csv":
-            return cls._load_csv(path)
+            return atomic_write(path, lambda f: f.write(csv_text(self).encode()))
         raise ModelError(f"unknown demonstrations format {path.suffix!r} for {path}; use "
                          f".npz or .csv")
 
     @classmethod
-    def _load_npz(cls, path: Path) -> Demonstrations:
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error,
-                NotImplementedError, RuntimeError) as exc:  # RuntimeError: "encrypted" entries
-            reason = "not a zip archive of arrays" if "pickle" in str(exc) else str(exc)
-            raise ModelError(f"{path} is not a readable demonstrations .npz file ({reason})") \
-                from exc
+    def load(cls, path: str | os.PathLike) -> Demonstrations:
+        """Read a file written by :meth:`save` (or a hand-made CSV with the same columns).
+
+        Only regular files are read, and only their known content (see
+        :mod:`models.demonstrations.npzfile` and :mod:`models.demonstrations.csvfile` for the
+        checks and size caps). A file in which every observation is missing loads with a
+        warning: it carries no evidence (every log-likelihood is 0).
+        """
+        path = Path(path)
+        if path.suffix == ".npz":
+            demos = cls._from_arrays(path, read_npz(path))
+        elif path.suffix == ".csv":
+            obs, states, actions, meta = read_csv(path)
+            demos = cls(obs, states, actions, meta)
+        else:
+            raise ModelError(f"unknown demonstrations format {path.suffix!r} for {path}; use "
+                             f".npz or .csv")
+        if all(bool(demos.missing(b).all()) for b in range(len(demos))):
+            warnings.warn(f"{path}: every observation is missing; the data carry no evidence "
+                          f"(every policy has log-likelihood 0)", UserWarning, stacklevel=2)
+        return demos
+
+    def missing(self, trajectory: int) -> Tensor:
+        """(T_b,) bool: the missing observations of one trajectory (-1, or a NaN row)."""
+        y = self.observations[integer(trajectory, "trajectory", -len(self), len(self) - 1)]
+        return y < 0 if self.discrete else torch.isnan(y).any(-1)
+
+    def check_truth(self, n_states: int, n_actions: int) -> None:
+        """Raise ModelError naming trajectory and step of a true state outside
+        ``0..n_states-1`` or a true action outside ``0..n_actions-1`` (nothing to check for
+        data without them)."""
+        for what, seqs, n in (("state", self.states, n_states),
+                              ("action", self.actions, n_actions)):
+            for b, x in enumerate(seqs or ()):
+                bad = (x < 0) | (x >= n)
+                if bad.any():
+                    t = int(bad.nonzero()[0, 0])
+                    raise ModelError(f"trajectory {b}, step {t}: true {what} {int(x[t])} is "
+                                     f"outside 0..{n - 1} of the model; the file's {what}s "
+                                     f"belong to another model or are corrupt")
+
+    @classmethod
+    def _from_arrays(cls, path: Path, arrays: dict) -> Demonstrations:
         for key in ("observations", "lengths"):
             if key not in arrays:
                 raise ModelError(f"{path} has no {key!r} array; it was not written by "
@@ -302,60 +282,5 @@ class Demonstrations:
         def parts(key):
             return None if key not in arrays else np.split(arrays[key], split)
 
-        meta = _parse_meta(str(arrays["meta"]), str(path)) if "meta" in arrays else {}
+        meta = parse_meta(str(arrays["meta"]), str(path)) if "meta" in arrays else {}
         return cls(parts("observations"), parts("states"), parts("actions"), meta)
-
-    @classmethod
-    def _load_csv(cls, path: Path) -> Demonstrations:
-        try:
-            text = path.read_text(encoding="utf-8-sig")  # -sig: a byte order mark is skipped
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ModelError(f"{path} is not a readable UTF-8 CSV file ({exc})") from exc
-        meta = {}
-        if text.startswith(_CSV_MAGIC):
-            header, _, text = text.partition("\n")
-            meta = _parse_meta(header[len(_CSV_MAGIC):], f"{path}, line 1")
-        try:
-            rows = list(csv.reader(io.StringIO(text)))
-        except csv.Error as exc:
-            raise ModelError(f"{path}: malformed CSV ({exc})") from exc
-        if not rows or rows[0][:2] != ["trajectory", "time"]:
-            raise ModelError(f"{path}: expected a header 'trajectory,time,observation' "
-                             f"(or y0,y1,...; optional state,action)")
-        columns, body = rows[0], [r for r in rows[1:] if r]
-        value_cols = [i for i, c in enumerate(columns) if c == "observation" or
-                      (c.startswith("y") and c[1:].isdigit())]
-        if not value_cols:
-            raise ModelError(f"{path}: no 'observation' or 'y0, y1, ...' column")
-        discrete = columns[value_cols[0]] == "observation"
-        traj: dict[int, dict[str, list]] = {}
-        for line, row in enumerate(body, start=2):
-            if len(row) != len(columns):
-                raise ModelError(f"{path}, line {line}: {len(row)} fields, expected "
-                                 f"{len(columns)} ({','.join(columns)})")
-            try:
-                b, t = int(row[0]), int(row[1])
-                values = [float(row[i]) if row[i] != "" else float("nan") for i in value_cols]
-                extra = {c: int(row[i]) for i, c in enumerate(columns) if c in ("state", "action")}
-            except ValueError as exc:
-                raise ModelError(f"{path}, line {line}: {exc}") from exc
-            rec = traj.setdefault(b, {"time": [], "y": [], "state": [], "action": []})
-            if t != len(rec["time"]):
-                raise ModelError(f"{path}, line {line}: trajectory {b} jumps to time {t}, "
-                                 f"expected {len(rec['time'])} (rows must be in time order)")
-            rec["time"].append(t)
-            if discrete:
-                rec["y"].append(_symbol(row[value_cols[0]], values[0], f"{path}, line {line}"))
-            else:
-                rec["y"].append(values)
-            for c, v in extra.items():
-                rec[c].append(v)
-        if not traj:
-            raise ModelError(f"{path}: no data rows")
-        ids = sorted(traj)
-        if ids != list(range(len(ids))):
-            raise ModelError(f"{path}: trajectory ids must be 0..{len(ids) - 1}, got {ids[:10]}")
-        obs = [np.asarray(traj[b]["y"], dtype=np.int64 if discrete else np.float64) for b in ids]
-        truth = {c: [traj[b][c] for b in ids] if c in columns else None
-                 for c in ("state", "action")}
-        return cls(obs, truth["state"], truth["action"], meta)

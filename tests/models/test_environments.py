@@ -252,14 +252,25 @@ def test_environment_neighbors_normalised():
 # ---------------------------------------------------------------------------------------------
 
 
-def _check_against_P(env: Environment, u) -> None:
-    """Every (s, a) row equals the summed gymnasium table."""
+def _terminal_states(u) -> set[int]:
+    """The states gymnasium enters with terminated=True (read from its table by hand)."""
+    return {int(nxt) for row in u.P.values() for entries in row.values()
+            for p, nxt, _, done in entries if done and p > 0}
+
+
+def _check_against_P(env: Environment, u, absorbing: bool = True) -> None:
+    """Every (s, a) row equals the summed gymnasium table; terminal rows stay put when
+    absorbing."""
     T = env.transitions
+    terminal = _terminal_states(u) if absorbing else set()
     for s, row in u.P.items():
         for a, entries in row.items():
             expect = np.zeros(env.n_states)
-            for p, nxt, *_ in entries:
-                expect[int(nxt)] += p
+            if s in terminal:
+                expect[s] = 1.0
+            else:
+                for p, nxt, *_ in entries:
+                    expect[int(nxt)] += p
             assert np.allclose(T[a, s].numpy(), expect, atol=1e-12)
 
 
@@ -299,12 +310,16 @@ def test_from_gymnasium_id_string_and_kwargs():
 
 
 @needs_gym
-def test_from_gymnasium_cliffwalking():
+@pytest.mark.parametrize("absorbing", [True, False])
+def test_from_gymnasium_cliffwalking(absorbing):
     g = gym.make(_cliff_id())
-    env = from_gymnasium(g)
+    env = from_gymnasium(g, absorbing=absorbing)
     assert (env.n_actions, env.n_states) == (4, 48)
     assert env.action_names == ["up", "right", "down", "left"]
-    _check_against_P(env, g.unwrapped)
+    _check_against_P(env, g.unwrapped, absorbing)
+    goal = 47  # (3, 11): entered with terminated=True; gymnasium's own row moves on
+    assert _terminal_states(g.unwrapped) == {goal}
+    assert bool((env.transitions[:, goal, goal] == 1.0).all()) == absorbing
     start = 36  # (3, 0)
     assert env.coords[start].tolist() == [3.0, 0.0]
     assert env.transitions[0, start, 24] == 1.0  # up
@@ -320,10 +335,41 @@ def test_from_gymnasium_taxi():
     assert env.action_names == ["south", "north", "east", "west", "pickup", "dropoff"]
     assert env.coords is None and env.neighbors is None
     u = g.unwrapped
-    for s in (0, 123, 499):
-        for a in range(6):
-            ((p, nxt, *_),) = u.P[s][a]
-            assert env.transitions[a, s, nxt] == 1.0
+    _check_against_P(env, u)
+    terminal = _terminal_states(u)
+    # delivered: the passenger (index 2 of the state) at its destination (index 3)
+    assert terminal and all(u.decode(s)[2] == u.decode(s)[3] for s in terminal)
+    assert all(env.transitions[:, s, s].eq(1.0).all() for s in terminal)
+    raw = from_gymnasium(g, absorbing=False)
+    _check_against_P(raw, u, absorbing=False)
+    assert any(raw.transitions[0, s, s] < 1 for s in terminal)  # gymnasium's rows move on
+
+
+@needs_gym
+def test_simulated_agent_stops_at_the_cliffwalking_goal():
+    """Regression: the goal's row moved on, so a simulated agent walked past the goal."""
+    from models import ExactObservation, PolicyRecognition
+
+    env = from_gymnasium(_cliff_id())
+    initial = torch.zeros(48, dtype=torch.float64)
+    initial[35] = 1.0  # just above the goal
+    model = PolicyRecognition(env, ExactObservation(env), initial)
+    policy = torch.full((48,), 2)  # always down: 35 -> 47, then "down" at the goal
+    demos = model.simulate(policy, 2, 6, seed=0)
+    assert all(s.tolist() == [35] + [47] * 5 for s in demos.states)
+    assert environment_from_description(env.describe()).transitions[:, 47, 47].eq(1).all()
+    raw = from_gymnasium(_cliff_id(), absorbing=False)
+    assert environment_from_description(raw.describe()).transitions[2, 47, 47] == 1.0
+    assert environment_from_description(raw.describe()).transitions[0, 47, 35] == 1.0
+
+
+@needs_gym
+def test_fickle_passenger_is_refused():
+    with pytest.raises(ModelError, match="fickle_passenger"):
+        from_gymnasium(_taxi_id(), fickle_passenger=True)
+    g = gym.make(_taxi_id(), fickle_passenger=True)
+    with pytest.raises(ModelError, match="step"):
+        from_gymnasium(g)
 
 
 class _FakeDiscrete:
@@ -436,6 +482,46 @@ def test_from_gymnasium_without_gymnasium(monkeypatch):
 
 
 @needs_gym
-def test_from_gymnasium_unknown_or_deprecated_id():
-    with pytest.raises(ModelError, match="could not make"):
+def test_from_gymnasium_unknown_id():
+    with pytest.raises(ModelError, match="not the id of a registered"):
         from_gymnasium("NoSuchEnv-v0")
+    with pytest.raises(ModelError, match="not the id of a registered tabular"):
+        from_gymnasium("CartPole-v1")  # registered, but not tabular: never made
+
+
+@needs_gym
+@pytest.mark.parametrize("env_id", ["this:Taxi-v3", "this:Taxi-v4", "os:FrozenLake-v1",
+                                    "pgm_no_such_module:FrozenLake-v1"])
+def test_an_id_never_imports_a_module(env_id):
+    """Regression: gymnasium's 'module:Id' syntax imported any module a data file named."""
+    import sys
+
+    module = env_id.partition(":")[0]
+    had = module in sys.modules
+    with pytest.raises(ModelError, match="module part"):
+        environment_from_description({"kind": "gymnasium", "id": env_id})
+    assert (module in sys.modules) == had
+
+
+@needs_gym
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"no_such_key": 1}, "TypeError"),
+    ({"map_name": "9x9"}, "9x9"),
+    ({"desc": ["SFF", "FG"]}, "same"),
+    ({"desc": "SFFG"}, "list of map rows"),
+    ({"desc": ["SXF", "FFG"]}, "cells are"),
+    ({"desc": ["S" + "F" * 2999] * 3000}, "GYM_MAX_CELLS"),
+    ({"max_episode_steps": -5}, "could not make"),
+    ({"render_mode": "human"}, "render_mode"),
+    ({"is_slippery": "yes", "success_rate": "x"}, "could not make"),
+])
+def test_bad_gymnasium_kwargs_are_model_errors(kwargs, needle):
+    with pytest.raises(ModelError, match=needle):
+        from_gymnasium("FrozenLake-v1", **kwargs)
+
+
+@needs_gym
+def test_a_random_frozenlake_map_is_described_by_its_cells():
+    env = from_gymnasium("FrozenLake-v1", map_name=None)  # gymnasium draws a random 8x8 map
+    again = environment_from_description(json.loads(json.dumps(env.describe())))
+    assert torch.equal(again.transitions, env.transitions)

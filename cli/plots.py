@@ -7,11 +7,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from models.demonstrations import atomic_write
 from models.environments import Environment, GridWorld
 from pgm.errors import ModelError
+from pgm.files import atomic_write
 
-__all__ = ["plot_policies", "ARROWS"]
+__all__ = ["ARROWS", "PLOT_MAX_CELLS", "check_plottable", "plot_policies"]
+
+#: Most grid cells (walls included) a policy map draws (100 x 100: a few seconds; a 10^6-cell
+#: map took 5.2 GB and 150 s).
+PLOT_MAX_CELLS = 10_000
 
 #: (dx, dy) in plot coordinates (x = column, y = row, rows grow downwards) per action name.
 ARROWS = {
@@ -30,17 +34,34 @@ _GOAL = "#f2b701"
 _FORMATS = ("png", "svg", "pdf")
 
 
-def _grid(env: Environment):
-    """(cells (S, 2) int rows/cols, height, width, wall cells) of a grid-like environment."""
+def check_plottable(env: Environment) -> tuple[np.ndarray, int, int]:
+    """(cells (S, 2) int rows/cols from 0, height, width) of a grid-like environment;
+    ModelError without coordinates or above PLOT_MAX_CELLS cells."""
     if env.coords is None:
         raise ModelError(f"cannot plot the policy of {env!r}: it has no coords (S, 2) giving "
                          f"each state's (row, col) cell")
-    cells = np.rint(env.coords.numpy()).astype(int)
+    coords = env.coords.numpy()
+    if np.abs(coords).max() > PLOT_MAX_CELLS:
+        raise ModelError(f"the coords of {env!r} reach {np.abs(coords).max():g}; a policy map "
+                         f"draws at most PLOT_MAX_CELLS = {PLOT_MAX_CELLS} cells")
+    cells = np.rint(coords).astype(np.int64)
     if isinstance(env, GridWorld):
-        height, width, walls = env.height, env.width, list(env.walls)
+        height, width = env.height, env.width
     else:
         cells = cells - cells.min(0)
         height, width = (int(v) + 1 for v in cells.max(0))
+    if height * width > PLOT_MAX_CELLS:
+        raise ModelError(f"a {height}x{width} policy map has more than PLOT_MAX_CELLS = "
+                         f"{PLOT_MAX_CELLS} cells; plot a smaller grid")
+    return cells, height, width
+
+
+def _grid(env: Environment):
+    """(cells (S, 2) int rows/cols, height, width, wall cells) of a grid-like environment."""
+    cells, height, width = check_plottable(env)
+    if isinstance(env, GridWorld):
+        walls = list(env.walls)
+    else:
         free = {tuple(c) for c in cells.tolist()}
         walls = [(r, c) for r in range(height) for c in range(width) if (r, c) not in free]
     return cells, height, width, walls

@@ -4,24 +4,39 @@ whether to choose ``beta`` by cross-validation over trajectories."""
 from __future__ import annotations
 
 import argparse
+import re
 
 from models.environments import Environment, GridWorld
 from models.priors import Categorical, GoalDirected, Potts, Uniform
 from pgm.errors import ModelError
 
-__all__ = ["PRIORS", "add_prior_arguments", "prior_factory", "describe_prior"]
+from .args import UsageError, bounded_int, finite_float, probability
+
+__all__ = ["PRIORS", "add_prior_arguments", "check_prior_for_data", "check_prior_options",
+           "describe_prior", "prior_factory"]
 
 PRIORS = ("uniform", "categorical", "potts", "goal", "regions", "crp")
 
 
+#: The priors each prior option applies to.
+_BETA = ("potts", "goal", "regions", "crp")
+APPLIES = {"--beta": _BETA, "--cv": _BETA,
+           "--solver": ("potts", "regions"), "--action-probs": ("categorical",),
+           "--goal": ("goal",), "--goals": ("goal",), "--regions": ("regions",),
+           "--epsilon": ("regions", "crp"), "--alpha": ("crp",)}
+#: Defaults of the options that are None when not given (so that a given one is seen).
+DEFAULTS = {"beta": 1.0, "folds": 5, "solver": "expansion", "regions": 4, "epsilon": 0.05,
+            "alpha": 1.0}
+#: Most values that --cv may try.
+MAX_CV_VALUES = 100
+
+
 def _floats(text: str) -> list[float]:
-    try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") \
-            from None
+    values = [finite_float(-1e6, 1e6)(v) for v in text.split(",") if v.strip()]
     if not values:
         raise argparse.ArgumentTypeError("expected at least one number")
+    if len(values) > MAX_CV_VALUES:
+        raise argparse.ArgumentTypeError(f"expected at most {MAX_CV_VALUES} numbers")
     return values
 
 
@@ -33,30 +48,61 @@ def add_prior_arguments(parser: argparse.ArgumentParser, default: str = "uniform
                         "goal (Boltzmann-rational toward --goal, or marginalised over "
                         "--goals), regions (--regions K shared controllers), crp (regions with "
                         "an unknown number, --alpha)")
-    g.add_argument("--beta", type=float, default=1.0,
+    g.add_argument("--beta", type=finite_float(-1e6, 1e6),
                    help="coupling (potts, regions, crp) or rationality (goal); default 1")
     g.add_argument("--cv", type=_floats, metavar="B1,B2,...",
                    help="choose beta among these values by held-out log-likelihood "
-                        "(cross-validation over trajectories)")
-    g.add_argument("--folds", type=int, default=5, help="cross-validation folds (default 5)")
-    g.add_argument("--solver", choices=("expansion", "bp", "icm"), default="expansion",
+                        "(cross-validation over trajectories; potts, goal, regions, crp)")
+    g.add_argument("--folds", type=bounded_int(2, 1000),
+                   help="cross-validation folds (with --cv; default 5, at most the number of "
+                        "trajectories)")
+    g.add_argument("--solver", choices=("expansion", "bp", "icm"),
                    help="Potts/regions M-step solver (default expansion)")
     g.add_argument("--action-probs", type=_floats, metavar="P1,P2,...",
                    help="categorical prior: one probability per action")
     g.add_argument("--goal", metavar="R,C", help="goal cell (row,col) or state index")
     g.add_argument("--goals", metavar="R,C;R,C",
                    help="candidate goals (cells or states) to marginalise over")
-    g.add_argument("--regions", type=int, default=4, help="regions prior: K (default 4)")
-    g.add_argument("--epsilon", type=float, default=0.05,
-                   help="regions priors: probability of an exception to the region's action")
-    g.add_argument("--alpha", type=float, default=1.0, help="crp prior: concentration")
+    g.add_argument("--regions", type=bounded_int(1, 10**6),
+                   help="regions prior: K, at most the number of states (default 4)")
+    g.add_argument("--epsilon", type=probability,
+                   help="regions priors: probability of an exception to the region's action "
+                        "(default 0.05)")
+    g.add_argument("--alpha", type=finite_float(1e-6, 1e6),
+                   help="crp prior: concentration in [1e-6, 1e6] (default 1)")
+
+
+def check_prior_options(args) -> None:
+    """UsageError for a prior option that does not apply to ``--prior`` or contradicts
+    another; then fills the defaults of the options not given."""
+    for option, kinds in APPLIES.items():
+        if getattr(args, option[2:].replace("-", "_")) is not None and args.prior not in kinds:
+            raise UsageError(f"{option} does not apply to --prior {args.prior} (only to "
+                             f"{', '.join(kinds)})")
+    if args.goal is not None and args.goals is not None:
+        raise UsageError("give --goal or --goals, not both")
+    if args.cv is not None and args.beta is not None:
+        raise UsageError("--beta and --cv: --cv chooses beta among its values; give one")
+    if args.folds is not None and args.cv is None:
+        raise UsageError("--folds applies only with --cv")
+    for key, value in DEFAULTS.items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
+
+
+def check_prior_for_data(args, env: Environment, n_trajectories: int) -> None:
+    """ModelError, before the fit, for options that the model or the data rule out."""
+    if args.prior == "regions" and args.regions > env.n_states:
+        raise ModelError(f"--regions {args.regions} is more than the {env.n_states} states")
+    if args.cv is not None and args.folds > n_trajectories:
+        raise ModelError(f"--folds {args.folds} is more than the {n_trajectories} "
+                         f"trajectories; cross-validation needs a trajectory in each fold")
 
 
 def _state(env: Environment, text: str) -> int:
-    try:
-        parts = [int(p) for p in text.split(",")]
-    except ValueError:
-        parts = []
+    parts = [p.strip() for p in text.split(",")]
+    parts = [int(p) for p in parts] if all(re.fullmatch(r"[+-]?[0-9]{1,18}", p, re.ASCII)
+                                           for p in parts) else []
     if len(parts) == 2:
         if not isinstance(env, GridWorld):
             raise ModelError(f"goal {text!r} is a (row, col) cell, but the environment is not a "

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from typing import Any, TextIO
@@ -12,12 +11,11 @@ import torch
 
 from inference.em import EMResult
 from inference.metrics import policy_accuracy
-from inference.results import fit_to_dict, save_fit
-from models.demonstrations import Demonstrations, atomic_write
+from inference.results import save_fit
+from models.demonstrations import Demonstrations
 from models.recognition import PolicyRecognition
 
-__all__ = ["accuracy_rows", "fit_record", "format_table", "print_table", "summary_rows",
-           "write_fit", "write_json"]
+__all__ = ["accuracy_rows", "format_table", "print_table", "summary_rows", "write_fit"]
 
 
 def format_table(rows: list[tuple[str, str]], title: str | None = None) -> str:
@@ -56,17 +54,21 @@ def accuracy_rows(fitted, true, visited=None) -> list[tuple[str, str]]:
 
 
 def summary_rows(model: PolicyRecognition, demos: Demonstrations, result: EMResult,
-                 true_policy=None) -> list[tuple[str, str]]:
+                 true_policy=None, true_log_likelihood: float | None = None
+                 ) -> list[tuple[str, str]]:
     """The rows of a fit's summary table.
 
-    Log-likelihoods of the fit (and of ``true_policy`` if given), accuracies when the true
-    policy is known (on visited / unvisited states too when ``demos`` carries true states), EM
-    iterations, restarts and wall time.
+    Log-likelihoods of the fit (and of ``true_policy`` if given: ``true_log_likelihood``, or
+    computed here), accuracies when the true policy is known (on visited / unvisited states too
+    when ``demos`` carries true states), EM iterations, restarts and wall time.
     """
     rows = [("log-likelihood, fit", f"{result.log_likelihood:.3f}")]
     if true_policy is not None:
-        true_ll = float(model.log_likelihood(demos, true_policy).sum())
-        rows.append(("log-likelihood, true policy", f"{true_ll:.3f}"))
+        true_ll = true_log_likelihood
+        if true_ll is None:
+            true_ll = float(model.log_likelihood(demos, true_policy).sum())
+        rows.append(("log-likelihood, true policy", f"{true_ll:.3f}" if math.isfinite(true_ll)
+                     else "-inf (cannot explain the data)"))
         visited = demos.visited(model.n_states) if demos.states is not None else None
         rows += accuracy_rows(result.policy, true_policy, visited)
     iterations = f"{result.n_iter} hard"
@@ -87,26 +89,6 @@ def summary_rows(model: PolicyRecognition, demos: Demonstrations, result: EMResu
     return rows
 
 
-def _finite(x: Any) -> Any:
-    """``x`` with non-finite floats replaced by None (JSON has no inf/NaN)."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, list):
-        return [_finite(v) for v in x]
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    return x
-
-
-def fit_record(model: PolicyRecognition, result: EMResult, **extra: Any) -> dict:
-    """The JSON-able record of a fit: policy, objective, history, timing, the model, versions.
-
-    Exactly what :func:`write_fit` writes (:func:`inference.results.fit_to_dict`); ``extra``
-    entries (e.g. ``true_policy``, ``accuracy``) are added at the top level.
-    """
-    return fit_to_dict(result, model, extra=extra)
-
-
 def write_fit(path, model: PolicyRecognition, result: EMResult, prior=None, **extra: Any) -> None:
     """Write the fit's ``fit.json`` atomically with :func:`inference.results.save_fit`.
 
@@ -114,13 +96,3 @@ def write_fit(path, model: PolicyRecognition, result: EMResult, prior=None, **ex
     level; :func:`inference.results.load_fit` reads the file back exactly.
     """
     save_fit(path, result, model, prior=prior, extra=extra)
-
-
-def write_json(path, data: dict) -> None:
-    """Write ``data`` as indented JSON to ``path`` atomically (temporary file, then rename)."""
-    data = _finite(data)
-    # one top-level key per line, each value compact: readable without a line per number
-    body = ",\n".join(f"  {json.dumps(str(k))}: {json.dumps(v, allow_nan=False)}"
-                      for k, v in data.items())
-    text = "{\n" + body + "\n}\n"
-    atomic_write(path, lambda f: f.write(text.encode()))

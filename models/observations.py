@@ -35,6 +35,12 @@ __all__ = ["ObservationModel", "TabularObservation", "ExactObservation", "Neighb
            "GaussianObservation", "observation_from_description"]
 
 
+def _check_env(env, who: str) -> None:
+    if not isinstance(env, Environment):
+        raise ModelError(f"{who} needs an Environment (e.g. GridWorld(3, 3)) as its first "
+                         f"argument, got {type(env).__name__} {env!r:.40}")
+
+
 class ObservationModel(ABC):
     """Base class: ``p(y | s)`` for ``n_states`` hidden states."""
 
@@ -141,6 +147,7 @@ class ExactObservation(TabularObservation):
     """The state itself is observed: ``y_t = s_t`` (a fully observed Markov chain)."""
 
     def __init__(self, env: Environment):
+        _check_env(env, "ExactObservation")
         super().__init__(torch.eye(env.n_states, dtype=torch.float64))
 
     def describe(self) -> dict:
@@ -158,6 +165,7 @@ class NeighborNoise(ObservationModel):
     discrete = True
 
     def __init__(self, env: Environment, p_correct: float):
+        _check_env(env, "NeighborNoise")
         if env.neighbors is None:
             raise ModelError("NeighborNoise needs an environment with .neighbors (a spatial one, "
                              "such as GridWorld); use TabularObservation for others")
@@ -266,6 +274,7 @@ class GaussianObservation(ObservationModel):
     discrete = False
 
     def __init__(self, env: Environment, sigma: float):
+        _check_env(env, "GaussianObservation")
         if env.coords is None:
             raise ModelError("GaussianObservation needs an environment with .coords (S, d)")
         sigma = real_number(sigma, "sigma of the GaussianObservation model", SIGMA_MIN,

@@ -207,14 +207,14 @@ def test_model_errors_exit_1(tmp_path, capsys):
     assert code == 1 and ".dot" in err
 
 
-def test_keyboard_interrupt_exits_130(monkeypatch, capsys):
-    import cli.main
+def test_keyboard_interrupt_exits_130(monkeypatch, capsys, tmp_path):
+    import models
 
-    def interrupted(args):
+    def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli.main, "cmd_render", interrupted)
-    code, _, err = run(capsys, "render")
+    monkeypatch.setattr(models.PolicyRecognition, "simulate", interrupted)
+    code, _, err = run(capsys, "render", "--output", str(tmp_path / "f.dot"))
     assert code == 130 and err.strip() == "pgm: interrupted"
 
 

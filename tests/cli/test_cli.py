@@ -24,15 +24,9 @@ from pgm.errors import ModelError
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-def run(capsys, *argv: str) -> tuple[int, str, str]:
-    """main(argv) and its captured (status, stdout, stderr)."""
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def simulate(capsys, path, *extra: str) -> None:
-    code, _, err = run(capsys, "simulate", "--height", "4", "--width", "4", "--walls", "1,1",
+def simulate(cli, path, *extra: str) -> None:
+    """A 4x4 grid with a wall, an expert heading for (3, 3): 10 trajectories x 20 steps."""
+    code, _, err = cli("simulate", "--height", "4", "--width", "4", "--walls", "1,1",
                        "--slip", "0.05", "--obs", "neighbor", "--p-correct", "0.85",
                        "--policy", "goal:3,3", "--trajectories", "10", "--length", "20",
                        "--seed", "1", "--output", str(path), "--quiet", *extra)
@@ -40,9 +34,9 @@ def simulate(capsys, path, *extra: str) -> None:
 
 
 # ----------------------------------------------------------------------------- demo
-def test_demo_writes_plot_data_and_fit(tmp_path, capsys):
+def test_demo_writes_plot_data_and_fit(tmp_path, cli):
     out_dir = tmp_path / "out"
-    code, out, err = run(capsys, "demo", "--size", "4", "--trajectories", "6", "--length", "20",
+    code, out, err = cli("demo", "--size", "4", "--trajectories", "6", "--length", "20",
                          "--restarts", "1", "--seed", "0", "--output-dir", str(out_dir),
                          "--quiet")
     assert code == 0, err
@@ -70,8 +64,8 @@ def test_demo_writes_plot_data_and_fit(tmp_path, capsys):
     assert demos.meta["true_policy"] == fit["true_policy"]
 
 
-def test_demo_chatter_without_quiet(tmp_path, capsys):
-    code, out, _ = run(capsys, "demo", "--size", "3", "--trajectories", "2", "--length", "8",
+def test_demo_chatter_without_quiet(tmp_path, cli):
+    code, out, _ = cli("demo", "--size", "3", "--trajectories", "2", "--length", "8",
                        "--restarts", "1", "--output-dir", str(tmp_path))
     assert code == 0
     assert "wrote" in out and str(tmp_path / "fit.json") in out
@@ -79,16 +73,16 @@ def test_demo_chatter_without_quiet(tmp_path, capsys):
 
 # ----------------------------------------------------------------------------- simulate / fit
 @pytest.mark.parametrize("suffix", [".npz", ".csv"])
-def test_simulate_then_fit_from_the_file_alone(tmp_path, capsys, suffix):
+def test_simulate_then_fit_from_the_file_alone(tmp_path, suffix, cli):
     data = tmp_path / f"demos{suffix}"
-    simulate(capsys, data)
+    simulate(cli, data)
     demos = Demonstrations.load(data)
     env = model_from_description(demos.meta["model"]).env
     assert demos.meta["true_policy"] == experts.goal_policy(env, (3, 3)).tolist()
     assert demos.meta["goal"] == [3, 3]
 
     fit_json, plot = tmp_path / "fit.json", tmp_path / "policy.svg"
-    code, out, err = run(capsys, "fit", str(data), "--restarts", "2", "--output", str(fit_json),
+    code, out, err = cli("fit", str(data), "--restarts", "2", "--output", str(fit_json),
                          "--plot", str(plot), "--quiet")
     assert code == 0, err
     assert "accuracy, visited states" in out
@@ -99,22 +93,22 @@ def test_simulate_then_fit_from_the_file_alone(tmp_path, capsys, suffix):
     assert plot.read_text().lstrip().startswith("<?xml")
 
 
-def test_fit_without_truth_reports_no_accuracy(tmp_path, capsys):
+def test_fit_without_truth_reports_no_accuracy(tmp_path, cli):
     data = tmp_path / "demos.npz"
-    simulate(capsys, data)
+    simulate(cli, data)
     demos = Demonstrations.load(data)
     meta = {"model": demos.meta["model"]}  # no true policy, no states
     Demonstrations(demos.observations, meta=meta).save(data)
-    code, out, err = run(capsys, "fit", str(data), "--restarts", "1", "--engine", "enum",
+    code, out, err = cli("fit", str(data), "--restarts", "1", "--engine", "enum",
                          "--learn-initial", "--max-iter", "3", "--quiet")
     assert code == 0, err
     assert "log-likelihood, fit" in out and "accuracy" not in out
 
 
-def test_simulate_other_observations_and_policy_file(tmp_path, capsys):
+def test_simulate_other_observations_and_policy_file(tmp_path, cli):
     policy_file = tmp_path / "policy.json"
     policy_file.write_text(json.dumps({"policy": [4] * 9}))  # a fit.json-like object: all stay
-    code, _, err = run(capsys, "simulate", "--height", "3", "--width", "3", "--stay", "--obs",
+    code, _, err = cli("simulate", "--height", "3", "--width", "3", "--stay", "--obs",
                        "gaussian", "--sigma", "0.3", "--policy", str(policy_file),
                        "--trajectories", "2", "--length", "5", "--output",
                        str(tmp_path / "g.csv"), "-q")
@@ -123,29 +117,29 @@ def test_simulate_other_observations_and_policy_file(tmp_path, capsys):
     assert not demos.discrete and demos.meta["true_policy"] == [4] * 9
     assert all(bool((s == s[0]).all()) for s in demos.states)  # the agent never moves
 
-    code, _, err = run(capsys, "simulate", "--height", "3", "--width", "3", "--obs", "exact",
+    code, _, err = cli("simulate", "--height", "3", "--width", "3", "--obs", "exact",
                        "--policy", "random", "--output", str(tmp_path / "e.npz"), "-q")
     assert code == 0, err
     demos = Demonstrations.load(tmp_path / "e.npz")
     assert all(torch.equal(y, s) for y, s in zip(demos.observations, demos.states, strict=True))
 
 
-def test_simulate_gymnasium_frozenlake(tmp_path, capsys):
+def test_simulate_gymnasium_frozenlake(tmp_path, cli):
     pytest.importorskip("gymnasium")
     data = tmp_path / "fl.npz"
-    code, _, err = run(capsys, "simulate", "--env", "frozenlake", "--obs", "exact",
+    code, _, err = cli("simulate", "--env", "frozenlake", "--obs", "exact",
                        "--trajectories", "3", "--length", "10", "--output", str(data), "-q")
     assert code == 0, err
     assert Demonstrations.load(data).meta["model"]["environment"]["kind"] == "gymnasium"
-    code, out, err = run(capsys, "fit", str(data), "--restarts", "1", "-q")
+    code, out, err = cli("fit", str(data), "--restarts", "1", "-q")
     assert code == 0, err
     assert "FrozenLake" in out
 
 
 # ----------------------------------------------------------------------------- render
-def test_render_dot(tmp_path, capsys):
+def test_render_dot(tmp_path, cli):
     path = tmp_path / "figure31.dot"
-    code, out, err = run(capsys, "render", "--length", "2", "--output", str(path))
+    code, out, err = cli("render", "--length", "2", "--output", str(path))
     assert code == 0, err
     assert out.strip() == str(path)
     source = path.read_text()
@@ -153,35 +147,35 @@ def test_render_dot(tmp_path, capsys):
 
 
 @pytest.mark.skipif(shutil.which("dot") is None, reason="Graphviz's dot is not installed")
-def test_render_png(tmp_path, capsys):
+def test_render_png(tmp_path, cli):
     path = tmp_path / "figure31.png"
-    code, out, err = run(capsys, "render", "--output", str(path))
+    code, out, err = cli("render", "--output", str(path))
     assert code == 0, err
     assert path.read_bytes()[:8] == PNG_MAGIC and out.strip() == str(path)
 
 
 # ----------------------------------------------------------------------------- errors
-def test_bad_file_is_one_line_without_traceback(tmp_path, capsys):
+def test_bad_file_is_one_line_without_traceback(tmp_path, cli):
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"this is not a zip archive")
-    code, out, err = run(capsys, "fit", str(bad))
+    code, out, err = cli("fit", str(bad))
     assert code == 1 and out == ""
     assert err.startswith("pgm: error: ") and err.count("\n") == 1
     assert "Traceback" not in err
 
-    code, _, err = run(capsys, "fit", str(tmp_path / "missing.csv"))
+    code, _, err = cli("fit", str(tmp_path / "missing.csv"))
     assert code == 1 and err.count("\n") == 1 and "missing.csv" in err
 
 
-def test_verbose_shows_the_traceback(tmp_path, capsys):
-    code, _, err = run(capsys, "--verbose", "fit", str(tmp_path / "missing.npz"))
+def test_verbose_shows_the_traceback(tmp_path, cli):
+    code, _, err = cli("--verbose", "fit", str(tmp_path / "missing.npz"))
     assert code == 1 and "Traceback" in err and "ModelError" in err
 
 
-def test_fit_needs_a_model_description(tmp_path, capsys):
+def test_fit_needs_a_model_description(tmp_path, cli):
     data = tmp_path / "plain.npz"
     Demonstrations([np.array([0, 1, 2]), np.array([3, 3])]).save(data)
-    code, _, err = run(capsys, "fit", str(data))
+    code, _, err = cli("fit", str(data))
     assert code == 1 and err.count("\n") == 1
     assert "model description" in err and "pgm simulate" in err
 
@@ -199,22 +193,22 @@ def test_usage_errors_exit_2(argv, capsys):
     assert "usage:" in capsys.readouterr().err
 
 
-def test_model_errors_exit_1(tmp_path, capsys):
-    code, _, err = run(capsys, "simulate", "--height", "3", "--width", "3", "--policy",
+def test_model_errors_exit_1(tmp_path, cli):
+    code, _, err = cli("simulate", "--height", "3", "--width", "3", "--policy",
                        "goal:5,5", "--output", str(tmp_path / "d.npz"))
     assert code == 1 and "outside" in err and err.count("\n") == 1
-    code, _, err = run(capsys, "render", "--output", str(tmp_path / "figure.txt"))
+    code, _, err = cli("render", "--output", str(tmp_path / "figure.txt"))
     assert code == 1 and ".dot" in err
 
 
-def test_keyboard_interrupt_exits_130(monkeypatch, capsys, tmp_path):
+def test_keyboard_interrupt_exits_130(monkeypatch, cli, tmp_path):
     import models
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(models.PolicyRecognition, "simulate", interrupted)
-    code, _, err = run(capsys, "render", "--output", str(tmp_path / "f.dot"))
+    code, _, err = cli("render", "--output", str(tmp_path / "f.dot"))
     assert code == 130 and err.strip() == "pgm: interrupted"
 
 

@@ -24,21 +24,7 @@ from models import Demonstrations, GridWorld, NeighborNoise, PolicyRecognition
 pytestmark = pytest.mark.usefixtures("torch_single_thread")
 
 
-def run(capsys, *argv: str) -> tuple[int, str, str]:
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
 
-
-@pytest.fixture(scope="module")
-def data_file(tmp_path_factory):
-    """Simulated demonstrations whose restarts end at different optima."""
-    path = tmp_path_factory.mktemp("cli") / "demos.npz"
-    code = main(["simulate", "--height", "3", "--width", "4", "--slip", "0.2", "--obs",
-                 "neighbor", "--p-correct", "0.5", "--policy", "random", "--trajectories", "3",
-                 "--length", "8", "--seed", "4", "--output", str(path), "--quiet"])
-    assert code == 0
-    return path
 
 
 def problem(path):
@@ -71,7 +57,7 @@ def test_on_restart_reports_each_restart_and_changes_nothing():
     assert all(b <= a for (_, a, _), (_, b, _) in zip(seen[1:], seen, strict=False))
 
 
-def test_ctrl_c_on_the_second_restart_keeps_the_first(tmp_path, capsys, monkeypatch, data_file):
+def test_ctrl_c_on_the_second_restart_keeps_the_first(tmp_path, cli, monkeypatch, data_file):
     output = tmp_path / "fit.json"
     real_em = inference.em
 
@@ -83,7 +69,7 @@ def test_ctrl_c_on_the_second_restart_keeps_the_first(tmp_path, capsys, monkeypa
         return real_em(*args, on_restart=interrupted, **kwargs)
 
     monkeypatch.setattr(inference, "em", em)
-    code, out, err = run(capsys, "fit", str(data_file), "--restarts", "3", "--seed", "3",
+    code, out, err = cli("fit", str(data_file), "--restarts", "3", "--seed", "3",
                          "--output", str(output), "--quiet")
     assert code == 130 and out == ""
     assert err.count("\n") == 1 and str(output) in err and "1 of 3 restarts" in err
@@ -97,7 +83,7 @@ def test_ctrl_c_on_the_second_restart_keeps_the_first(tmp_path, capsys, monkeypa
     assert [p.name for p in tmp_path.iterdir()] == ["fit.json"]  # no temporary files
 
 
-def test_ctrl_c_before_any_restart_finishes(tmp_path, capsys, monkeypatch, data_file):
+def test_ctrl_c_before_any_restart_finishes(tmp_path, cli, monkeypatch, data_file):
     output = tmp_path / "fit.json"
     output.write_text("the previous run's file\n")
 
@@ -105,16 +91,16 @@ def test_ctrl_c_before_any_restart_finishes(tmp_path, capsys, monkeypatch, data_
         raise KeyboardInterrupt
 
     monkeypatch.setattr(inference, "em", em)
-    code, _, err = run(capsys, "fit", str(data_file), "--output", str(output), "-q")
+    code, _, err = cli("fit", str(data_file), "--output", str(output), "-q")
     assert code == 130 and err == "pgm: interrupted\n"
     assert output.read_text() == "the previous run's file\n"  # untouched
-    code, _, err = run(capsys, "fit", str(data_file), "-q")  # no --output
+    code, _, err = cli("fit", str(data_file), "-q")  # no --output
     assert code == 130 and err == "pgm: interrupted\n"
 
 
-def test_complete_fit_file_matches_em(tmp_path, capsys, data_file):
+def test_complete_fit_file_matches_em(tmp_path, cli, data_file):
     output = tmp_path / "fit.json"
-    code, out, err = run(capsys, "fit", str(data_file), "--restarts", "3", "--seed", "3",
+    code, out, err = cli("fit", str(data_file), "--restarts", "3", "--seed", "3",
                          "--max-iter", "30", "--output", str(output), "-q")
     assert code == 0, err
     record = load_fit(output)
@@ -128,8 +114,8 @@ def test_complete_fit_file_matches_em(tmp_path, capsys, data_file):
     assert f"{record.log_likelihood:.3f}" in out
 
 
-def test_demo_fit_json_loads(tmp_path, capsys):
-    code, _, err = run(capsys, "demo", "--size", "3", "--trajectories", "2", "--length", "6",
+def test_demo_fit_json_loads(tmp_path, cli):
+    code, _, err = cli("demo", "--size", "3", "--trajectories", "2", "--length", "6",
                        "--restarts", "1", "--output-dir", str(tmp_path), "-q")
     assert code == 0, err
     record = load_fit(tmp_path / "fit.json")
@@ -152,41 +138,41 @@ def one_error_line(code, out, err, *needles):
     b"\xff\xfe\x00binary", b"[[1, 2], [3]]", b'[1, "a"]', b"[1e400]", b"[99999999999999999999999]",
     b"[true, false]", b"{\"policy\": {\"a\": 1}}", b"[" * 50_000, b"1" * 5000,
 ])
-def test_bad_policy_files_are_one_line_errors(tmp_path, capsys, content):
+def test_bad_policy_files_are_one_line_errors(tmp_path, cli, content):
     policy = tmp_path / "policy.json"
     policy.write_bytes(content)
-    one_error_line(*run(capsys, "simulate", "--height", "2", "--width", "2", "--policy",
+    one_error_line(*cli("simulate", "--height", "2", "--width", "2", "--policy",
                         str(policy), "--output", str(tmp_path / "d.npz"), "-q"), "policy.json")
 
 
-def test_bad_goal_in_the_data_is_a_one_line_error_before_fitting(tmp_path, capsys, monkeypatch,
+def test_bad_goal_in_the_data_is_a_one_line_error_before_fitting(tmp_path, cli, monkeypatch,
                                                                  data_file):
     demos = Demonstrations.load(data_file)
     bad = tmp_path / "goal.npz"
     Demonstrations(demos.observations, demos.states, demos.actions,
                    meta={**demos.meta, "goal": "abc"}).save(bad)
     monkeypatch.setattr(inference, "em", None)  # must not be reached
-    one_error_line(*run(capsys, "fit", str(bad), "--plot", str(tmp_path / "p.png"), "-q"),
+    one_error_line(*cli("fit", str(bad), "--plot", str(tmp_path / "p.png"), "-q"),
                    "meta['goal']")
 
 
-def test_fit_errors_are_one_line(tmp_path, capsys, data_file):
-    one_error_line(*run(capsys, "fit", str(data_file), "--output",
+def test_fit_errors_are_one_line(tmp_path, cli, data_file):
+    one_error_line(*cli("fit", str(data_file), "--output",
                         str(tmp_path / "missing" / "fit.json")), "does not exist")
     text = tmp_path / "demos.txt"
     text.write_text("hello")
-    one_error_line(*run(capsys, "fit", str(text)), "demos.txt")
-    one_error_line(*run(capsys, "fit", str(tmp_path)), "directory")
+    one_error_line(*cli("fit", str(text)), "demos.txt")
+    one_error_line(*cli("fit", str(tmp_path)), "directory")
     demos = Demonstrations.load(data_file)
     wrong = tmp_path / "wrong.npz"
     Demonstrations([np.array([0, 99])], meta=demos.meta).save(wrong)  # symbol out of range
-    one_error_line(*run(capsys, "fit", str(wrong), "-q"), "observation 99")
+    one_error_line(*cli("fit", str(wrong), "-q"), "observation 99")
 
 
-def test_verbose_error_shows_the_traceback(tmp_path, capsys):
+def test_verbose_error_shows_the_traceback(tmp_path, cli):
     policy = tmp_path / "policy.json"
     policy.write_text("[1, 2")
-    code, _, err = run(capsys, "--verbose", "simulate", "--height", "2", "--width", "2",
+    code, _, err = cli("--verbose", "simulate", "--height", "2", "--width", "2",
                        "--policy", str(policy), "--output", str(tmp_path / "d.npz"))
     assert code == 1 and "Traceback" in err and "ModelError" in err
 
@@ -212,18 +198,17 @@ def test_success_exits_0(tmp_path, capsys):
 
 # ----------------------------------------------------------------------------- known bugs
 @pytest.mark.parametrize("header", ["[" * 100_000, "1" * 5000, "[1, 2]"])
-def test_corrupt_csv_metadata_is_a_one_line_error(tmp_path, capsys, header):
+def test_corrupt_csv_metadata_is_a_one_line_error(tmp_path, cli, header):
     bad = tmp_path / "demos.csv"
     bad.write_text(f"# pgm {header}\ntrajectory,time,observation\n0,0,1\n")
-    one_error_line(*run(capsys, "fit", str(bad)), "demos.csv")
+    one_error_line(*cli("fit", str(bad)), "demos.csv")
 
 
 @pytest.mark.parametrize("observation", ["exact", {"kind": "neighbor_noise", "p_correct": "x"}])
-def test_corrupt_model_description_is_a_one_line_error(tmp_path, capsys, data_file,
-                                                       observation):
+def test_corrupt_model_description_is_a_one_line_error(tmp_path, cli, data_file, observation):
     demos = Demonstrations.load(data_file)
     meta = json.loads(json.dumps(demos.meta))
     meta["model"]["observation"] = observation
     bad = tmp_path / "demos.npz"
     Demonstrations(demos.observations, meta=meta).save(bad)
-    one_error_line(*run(capsys, "fit", str(bad)), "observation")
+    one_error_line(*cli("fit", str(bad)), "observation")

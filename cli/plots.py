@@ -13,9 +13,9 @@ from pgm.files import atomic_write
 
 __all__ = ["ARROWS", "PLOT_MAX_CELLS", "check_plottable", "plot_policies"]
 
-#: Most grid cells (walls included) a policy map draws (100 x 100: a few seconds; a 10^6-cell
-#: map took 5.2 GB and 150 s).
-PLOT_MAX_CELLS = 10_000
+#: Most grid cells (walls included) a policy map draws: two 50 x 50 panels took 25 s and 0.5 GB
+#: (two 100 x 100 ones 104 s and 0.9 GB) on a 2-core machine; matplotlib draws cell by cell.
+PLOT_MAX_CELLS = 2500
 
 #: (dx, dy) in plot coordinates (x = column, y = row, rows grow downwards) per action name.
 ARROWS = {
@@ -117,6 +117,24 @@ def _draw(ax, env, cells, height, width, walls, policy, visited, goal, wrong, ti
     ax.set_title(title, fontsize=11)
 
 
+def _legend(fig, walls: bool, visited: bool, goal: bool, wrong: bool) -> None:
+    """The figure's legend: the wall, visited, goal and wrong-action marks that it uses."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles = [Patch(facecolor=_WALL, edgecolor=_WALL, label="wall")] if walls else []
+    if visited:
+        handles.append(Patch(facecolor=_VISITED, edgecolor=_GRID_LINE, label="visited"))
+    if goal:
+        handles.append(Line2D([], [], marker="*", linestyle="none", color=_GOAL,
+                              markeredgecolor="#8a6a00", markersize=10, label="goal"))
+    if wrong:
+        handles.append(Line2D([], [], color=_WRONG, linewidth=2, label="wrong action"))
+    if handles:
+        fig.legend(handles=handles, loc="outside lower center", ncol=len(handles),
+                   frameon=False, fontsize=9)
+
+
 def plot_policies(env: Environment, true_policy, fitted_policy, visited, path,
                   goal=None, title: str | None = None) -> Path:
     """Draw the true and the recovered policy side by side and save the figure to ``path``.
@@ -140,8 +158,6 @@ def plot_policies(env: Environment, true_policy, fitted_policy, visited, path,
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
 
     path = Path(path)
     fmt = path.suffix.lstrip(".").lower()
@@ -178,17 +194,7 @@ def plot_policies(env: Environment, true_policy, fitted_policy, visited, path,
               "true policy")
         _draw(axes[1], env, cells, height, width, walls, fitted, visited, goal, wrong,
               f"recovered policy ({score})")
-    handles = [Patch(facecolor=_WALL, edgecolor=_WALL, label="wall")] if walls else []
-    if visited is not None:
-        handles.append(Patch(facecolor=_VISITED, edgecolor=_GRID_LINE, label="visited"))
-    if goal is not None:
-        handles.append(Line2D([], [], marker="*", linestyle="none", color=_GOAL,
-                              markeredgecolor="#8a6a00", markersize=10, label="goal"))
-    if true is not None:
-        handles.append(Line2D([], [], color=_WRONG, linewidth=2, label="wrong action"))
-    if handles:
-        fig.legend(handles=handles, loc="outside lower center", ncol=len(handles),
-                   frameon=False, fontsize=9)
+    _legend(fig, bool(walls), visited is not None, goal is not None, true is not None)
     if title:
         fig.suptitle(title, fontsize=10, color="#404040")
     atomic_write(path, lambda f: fig.savefig(f, format=fmt, dpi=150))

@@ -154,9 +154,10 @@ def read_csv(path: str | os.PathLike):
     reader = csv.reader(io.StringIO(text))
     traj: dict[int, dict[str, list]] = {}
     cells = columns = value_cols = None
+    last = 0  # the physical line where the previous record ended
     try:
         for row in reader:
-            line = reader.line_num + skipped
+            line, last = last + 1 + skipped, reader.line_num  # a record may span lines
             if not row:
                 continue  # a blank line
             if columns is None:

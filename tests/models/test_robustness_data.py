@@ -119,7 +119,8 @@ def test_npz_with_corrupt_arrays(tmp_path, arrays, needle):
 def test_csv_observation_that_is_no_int64_symbol(tmp_path, cell):
     path = tmp_path / "d.csv"
     path.write_text(f"trajectory,time,observation\n0,0,{cell}\n")
-    with pytest.raises(ModelError, match=r"line 2, column 3 \(observation\): observation .* is not an integer symbol"):
+    with pytest.raises(ModelError, match=r"line 2, column 3 \(observation\): observation .* "
+                                         r"is not an integer symbol"):
         Demonstrations.load(path)
 
 

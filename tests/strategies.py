@@ -21,8 +21,11 @@ resolution and range.
 
 from __future__ import annotations
 
+import io
 import math
 import os
+import warnings
+import zipfile
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,8 +35,9 @@ from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
 __all__ = ["EXAMPLES", "FUZZ", "KNOWN_BUGS", "Case", "categorical_case", "chain_case",
-           "demonstrations_case", "em_kwargs_case", "environment_case",
-           "goal_directed_case", "gridworld_case", "kind", "magnitude", "observation_case",
+           "csv_text_case", "demonstrations_case", "em_kwargs_case", "environment_case",
+           "goal_directed_case", "gridworld_case", "kind", "magnitude", "npz_archive_case",
+           "observation_case",
            "policy_case", "potts_case", "recognition_case", "successor_case"]
 
 #: Examples per property test: ``PGM_FUZZ_EXAMPLES`` (default 40).
@@ -739,3 +743,182 @@ def em_kwargs_case(draw, S: int, A: int, exclude: frozenset[str] = KNOWN_BUGS) -
                  "table": stochastic((S, A)).map(torch.as_tensor),
                  "bad": st.sampled_from([[A] * S, [0.5] * S, torch.zeros(S, A)])})
     return cases
+
+
+# ----------------------------------------------------------------------------- files
+#: Names in a drawn ``.npz``: the members Demonstrations reads, and others it must ignore.
+NPZ_MEMBERS = ("observations", "lengths", "meta", "states", "actions")
+_NPZ_EXTRAS = ("extra.npy", "notes.txt", "observations", "dir/observations.npy", "Lengths.npy")
+
+
+def _npy(array: np.ndarray) -> bytes:
+    out = io.BytesIO()
+    np.lib.format.write_array(out, array, allow_pickle=True)
+    return out.getvalue()
+
+
+def _npy_header(shape: tuple[int, ...], descr: str, version: tuple[int, int] = (1, 0)) -> bytes:
+    out = io.BytesIO()
+    header = {"descr": descr, "fortran_order": False, "shape": shape}
+    if version == (1, 0):
+        np.lib.format.write_array_header_1_0(out, header)
+    else:
+        np.lib.format.write_array_header_2_0(out, header)
+    return out.getvalue()
+
+
+_JSON_META = '{"note": [1, 2.5]}'
+
+
+def _member_options(name: str) -> dict[str, st.SearchStrategy]:
+    """Contents of one ``.npz`` member (bytes), valid for its name or broken in one way."""
+    ints = st.lists(st.integers(-1, 4), min_size=1, max_size=6)
+    valid = (st.just(_npy(np.array(_JSON_META))) if name == "meta" else
+             ints.map(lambda v: _npy(np.array(v, dtype=np.int64))))
+    lying = st.tuples(st.sampled_from([10, 2**20, 2**31, 2**40, 2**62]),
+                      st.sampled_from(["<i8", "<f8", "|u1"])).map(
+        lambda t: _npy_header((t[0],), t[1]) + b"\0" * 16)
+    return {
+        "valid": valid,
+        "floats": st.lists(st.one_of(st.floats(-5, 5), st.just(math.nan)), min_size=1,
+                           max_size=6).map(
+            lambda v: _npy(np.array(v))),
+        "lying_shape": lying,
+        "object": st.just(_npy(np.array([None, 1], dtype=object))),
+        "wrong_dtype": st.sampled_from([np.array([True, False]), np.array([1 + 2j]),
+                                        np.array(["ab"]), np.array([b"x"]),
+                                        np.zeros(2, dtype=[("a", "<i4")])]).map(_npy),
+        "not_npy": st.binary(max_size=40),
+        "truncated": st.tuples(valid, st.integers(0, 200)).map(lambda t: t[0][:t[1]]),
+        "ndim": st.sampled_from([np.array(3), np.zeros((2, 2), dtype=np.int64),
+                                 np.zeros((1, 0), dtype=np.int64)]).map(_npy),
+        "unsigned_big": st.just(_npy(np.array([0, 2**64 - 1], dtype=np.uint64))),
+        "version_2": ints.map(lambda v: _npy_header((len(v),), "<i8", (2, 0)) +
+                              np.array(v, dtype="<i8").tobytes()),
+        "version_3": st.just(b"\x93NUMPY\x03\x00" + b"\x10\x00\x00\x00" + b" " * 16),
+    }
+
+
+@st.composite
+def npz_archive_case(draw) -> Case:
+    """The bytes of a ``.npz`` file and its kind: an archive of drawn members (valid,
+    inconsistent, pickled, lying about their shape, not ``.npy``, truncated, ...) and extra
+    entries, or a bare ``.npy``, garbage or nothing. Value: (bytes, member kinds)."""
+    whole = draw(st.sampled_from(["members"] * 6 + ["clean"] * 2 +
+                                 ["bare_npy", "garbage", "empty"]))
+    if whole == "clean":  # a valid archive, with extra entries that must be ignored
+        n = draw(st.integers(1, 6))
+        arrays = {"observations": np.array(draw(st.lists(st.integers(-1, 4), min_size=n,
+                                                         max_size=n))),
+                  "lengths": np.array([n]), "meta": np.array(_JSON_META),
+                  "states": np.zeros(n, dtype=np.int64)}
+        out = io.BytesIO()
+        with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as zf:
+            for name, array in arrays.items():
+                zf.writestr(f"{name}.npy", _npy(array))
+            for extra in draw(st.lists(st.sampled_from(_NPZ_EXTRAS), max_size=2, unique=True)):
+                zf.writestr(extra, draw(st.binary(max_size=30)))
+        return Case("npz/clean", (out.getvalue(), ["npz/clean"]))
+    if whole == "bare_npy":
+        return Case("npz/bare_npy", (_npy(np.arange(3)), []))
+    if whole == "garbage":
+        return Case("npz/garbage", (draw(st.binary(max_size=300)), []))
+    if whole == "empty":
+        return Case("npz/empty", (b"", []))
+    compression = draw(st.sampled_from([zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED]))
+    members, kinds = {}, []
+    for name in NPZ_MEMBERS:
+        if draw(st.floats(0, 1)) < (0.9 if name in ("observations", "lengths") else 0.4):
+            case = draw(kind(f"npz_{name}", _member_options(name)))
+            members[f"{name}.npy"] = case.value
+            kinds.append(case.kind)
+    if "observations.npy" in members and draw(st.booleans()):  # make lengths agree
+        try:
+            n = len(np.lib.format.read_array(io.BytesIO(members["observations.npy"])))
+            members["lengths.npy"] = _npy(np.array([n], dtype=np.int64))
+            kinds = [k for k in kinds if not k.startswith("npz_lengths/")]
+            kinds.append("npz_lengths/consistent")
+        except Exception:  # a broken member has no length
+            pass
+    for extra in draw(st.lists(st.sampled_from(_NPZ_EXTRAS), max_size=2, unique=True)):
+        members[extra] = draw(st.binary(max_size=30))
+        kinds.append("npz/extra_member")
+    out = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # zipfile warns about duplicate names
+        with zipfile.ZipFile(out, "w", compression) as zf:
+            for member, blob in members.items():
+                zf.writestr(member, blob)
+            if members and draw(st.integers(0, 9)) == 0:
+                first = next(iter(members))
+                zf.writestr(first, members[first])
+                kinds.append("npz/duplicate_member")
+    return Case("npz/members", (out.getvalue(), kinds))
+
+
+#: CSV cells by kind; the ``bad`` ones must never load silently in an integer column.
+CSV_CELLS = {
+    "int": st.integers(-2, 6).map(str), "sign": st.sampled_from(["+1", "-0", " 2 "]),
+    "empty": st.just(""), "nan": st.sampled_from(["nan", "NaN"]),
+    "float_int": st.sampled_from(["3.0", "1e1", "-1.0"]),
+    "float": st.sampled_from(["0.5", "1e-3", "-2.5e3", "inf"]),
+    "big": st.sampled_from(["9" * 25, str(2**63), str(-(2**63)), "9" * 5000]),
+    "underscore": st.sampled_from(["1_0", "0_1", "1_000"]),
+    "unicode_digit": st.sampled_from(["\u0661", "\uff11", "\u0967\u0968", "\u00b2"]),
+    "text": st.sampled_from(["x", "one", "--", "+", "0x1"]),
+    "quoted": st.sampled_from(['"1"', '"1,2"', '"a\nb"', '"3']),
+}
+CSV_BAD = ("underscore", "unicode_digit", "text")
+
+
+@st.composite
+def csv_text_case(draw) -> Case:
+    """The text of a ``.csv`` demonstrations file: an optional ``# pgm`` line (valid or
+    corrupt), a header (valid, duplicated, mixed, reordered, unknown columns), rows of cells of
+    every kind in CSV_CELLS (or, for kind ``csv/clean``, only valid cells in time order), blank
+    lines, CRLF line ends, a byte order mark. Value: (text, whether a bad cell sits in a
+    column that is read, whether the file is valid and must load)."""
+    clean = draw(st.booleans())
+    meta = draw(st.sampled_from(["none", "valid"] + ([] if clean else ["bad_json", "list"])))
+    lines = {"none": [], "valid": ['# pgm {"a": 1}'], "bad_json": ["# pgm {not"],
+             "list": ["# pgm [1]"]}[meta]
+    good = [["observation"], ["y0"], ["y0", "y1"]]
+    values = draw(st.sampled_from(good if clean else good + [
+        ["observation", "observation"], ["y1"], ["observation", "y0"], []]))
+    truth = draw(st.lists(st.sampled_from(["state", "action", "other"]), max_size=2,
+                          unique=True))
+    header = ["trajectory", "time", *values, *truth]
+    if not clean and draw(st.integers(0, 4)) == 0:
+        header = draw(st.permutations(header))
+    lines.append(",".join(header))
+    lines += _csv_rows(draw, header, draw(st.integers(1 if clean else 0, 5)), clean)
+    poisoned = any(p for p in lines if p is True)
+    lines = [p for p in lines if isinstance(p, str)]
+    end = draw(st.sampled_from(["\n", "\r\n"]))
+    bom = "\ufeff" if draw(st.integers(0, 9)) == 0 else ""
+    valid = clean
+    return Case(f"csv/{'clean' if clean else 'mixed'}_meta_{meta}",
+                (bom + end.join(lines) + end, poisoned, valid))
+
+
+def _csv_rows(draw, header: list[str], n: int, clean: bool) -> list:
+    """``n`` CSV rows under ``header`` (and blank lines); a True after a row whose bad cell
+    sits in a column that is read."""
+    out: list = []
+    for t in range(n):
+        cells, bad = [], False
+        for column in header:
+            if column in ("trajectory", "time") and (clean or draw(st.booleans())):
+                cells.append(str(0 if column == "trajectory" else t))
+                continue
+            if clean:
+                cells.append(str(draw(st.integers(0 if column in ("state", "action") else -1,
+                                                  4))))
+                continue
+            case = draw(kind("csv_cell", CSV_CELLS, prefer=("int",)))
+            bad |= column != "other" and case.kind[len("csv_cell/"):] in CSV_BAD
+            cells.append(case.value)
+        out += [",".join(cells)] + ([True] if bad else [])
+        if draw(st.integers(0, 5)) == 0:
+            out.append("")
+    return out

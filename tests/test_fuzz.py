@@ -19,8 +19,10 @@ import contextlib
 import io
 import json
 import math
+import re
 import signal
 import threading
+import warnings
 from dataclasses import fields, is_dataclass
 from pathlib import Path
 
@@ -523,6 +525,60 @@ def test_corrupt_demonstrations_files(tmp_path_factory, which, discrete, data):
         attempt(model.log_likelihood, demos, torch.zeros(model.n_states, dtype=torch.long))
     else:
         assert str(path) in str(demos) or "trajectory" in str(demos) or "observ" in str(demos)
+
+
+def _loaded(path):
+    """Demonstrations.load(path) under attempt(), warnings (all missing) silenced."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return attempt(Demonstrations.load, path)
+
+
+@FUZZ
+@given(archive=fz.npz_archive_case())
+def test_npz_archives(tmp_path_factory, archive):
+    """Archives of drawn members: known ones valid, inconsistent, pickled, lying about their
+    shape (up to 2**62 entries), not .npy, truncated; extra and duplicate entries; bare .npy,
+    garbage, empty. Nothing but a ModelError naming the file; nothing allocated for a
+    declared shape that the archive cannot hold (a lying shape never loads)."""
+    blob, kinds = archive.value
+    note(archive, *kinds)
+    path = tmp_path_factory.mktemp("npz") / "d.npz"
+    path.write_bytes(blob)
+    ok, demos = _loaded(path)
+    if not ok:
+        assert str(path) in str(demos), demos
+        assert archive.kind != "npz/clean", demos
+        return
+    assert not any(k.endswith(("/lying_shape", "/object", "/unsigned_big", "/not_npy"))
+                   for k in kinds if not k.startswith("npz_meta")), kinds
+    total = sum(len(y) for y in demos.observations)
+    assert int(demos.lengths.sum()) == total and all(n >= 1 for n in demos.lengths.tolist())
+    assert all(y.dtype in (torch.int64, torch.float64) for y in demos.observations)
+
+
+@FUZZ
+@given(text=fz.csv_text_case())
+def test_csv_texts(tmp_path_factory, text):
+    """CSV texts of every cell kind (underscores, other scripts' digits, huge integers, quoted
+    newlines), headers duplicated, mixed or reordered, blank lines, CRLF, byte order marks,
+    corrupt metadata: a ModelError naming the file and a real line, or data in which no
+    underscore, non-ASCII digit or text cell was read as a number."""
+    body, poisoned, valid = text.value
+    note(text, "csv/poisoned" if poisoned else "csv/no_bad_cell")
+    path = tmp_path_factory.mktemp("csv") / "d.csv"
+    path.write_bytes(body.encode("utf-8"))
+    ok, demos = _loaded(path)
+    if not ok:
+        message = str(demos)
+        assert str(path) in message, message
+        lines = body.lstrip("\ufeff").replace("\r\n", "\n").count("\n")
+        for number in re.findall(r"line (\d+)", message):
+            assert 1 <= int(number) <= lines, (message, lines)
+        assert not valid, message
+        return
+    assert not poisoned, body
+    assert all(y.dtype in (torch.int64, torch.float64) for y in demos.observations)
 
 
 @pytest.fixture(scope="module")

@@ -229,14 +229,15 @@ class Demonstrations:
         warning: it carries no evidence (every log-likelihood is 0).
         """
         path = Path(path)
-        if path.suffix == ".npz":
-            demos = cls._from_arrays(path, read_npz(path))
-        elif path.suffix == ".csv":
-            obs, states, actions, meta = read_csv(path)
-            demos = cls(obs, states, actions, meta)
-        else:
+        if path.suffix not in (".npz", ".csv"):
             raise ModelError(f"unknown demonstrations format {path.suffix!r} for {path}; use "
                              f".npz or .csv")
+        parts = cls._npz_parts(path, read_npz(path)) if path.suffix == ".npz" else \
+            read_csv(path)
+        try:
+            demos = cls(*parts)
+        except ModelError as exc:  # e.g. states of another length: name the file
+            raise ModelError(f"{path}: {exc}") from exc
         if all(bool(demos.missing(b).all()) for b in range(len(demos))):
             warnings.warn(f"{path}: every observation is missing; the data carry no evidence "
                           f"(every policy has log-likelihood 0)", UserWarning, stacklevel=2)
@@ -261,8 +262,9 @@ class Demonstrations:
                                      f"outside 0..{n - 1} of the model; the file's {what}s "
                                      f"belong to another model or are corrupt")
 
-    @classmethod
-    def _from_arrays(cls, path: Path, arrays: dict) -> Demonstrations:
+    @staticmethod
+    def _npz_parts(path: Path, arrays: dict) -> tuple:
+        """(observations, states, actions, meta) of the arrays of a ``.npz`` file."""
         for key in ("observations", "lengths"):
             if key not in arrays:
                 raise ModelError(f"{path} has no {key!r} array; it was not written by "
@@ -283,4 +285,4 @@ class Demonstrations:
             return None if key not in arrays else np.split(arrays[key], split)
 
         meta = parse_meta(str(arrays["meta"]), str(path)) if "meta" in arrays else {}
-        return cls(parts("observations"), parts("states"), parts("actions"), meta)
+        return parts("observations"), parts("states"), parts("actions"), meta

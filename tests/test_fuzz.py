@@ -28,32 +28,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import strategies as fz  # tests/ is on sys.path (pytest's rootdir-relative import mode)
 import torch
 from hypothesis import event, given
 from hypothesis import strategies as st
 
 import inference
+import models
 import pgm
 from inference.results import load_fit, save_fit
-from models import (
-    Demonstrations,
-    Environment,
-    ExactObservation,
-    GaussianObservation,
-    GridWorld,
-    NeighborNoise,
-    PolicyRecognition,
-    TabularObservation,
-    environment_from_description,
-    model_from_description,
-)
+from models import Demonstrations, GaussianObservation, GridWorld, NeighborNoise, PolicyRecognition
 from models.priors import Categorical, GoalDirected, Potts, Uniform
 from pgm.errors import ImpossibleData, ModelError
-
-try:  # tests/ is a rootdir package in some layouts, a plain directory on sys.path in others
-    from tests import strategies as fz
-except ImportError:  # pragma: no cover
-    import strategies as fz
 
 FUZZ, Case = fz.FUZZ, fz.Case
 
@@ -255,7 +241,7 @@ def check_environment(env, S=None):
     assert ((T.sum(-1) - 1).abs() <= 1e-8).all()
     if S is not None:
         assert env.n_states == S
-    again = environment_from_description(json.loads(json.dumps(env.describe())))
+    again = models.environment_from_description(json.loads(json.dumps(env.describe())))
     assert torch.equal(again.transitions, T)
     assert len(env.successors()) == env.n_states
     assert len(env.action_names) == env.n_actions
@@ -270,7 +256,7 @@ def test_environment(args):
     if isinstance(transitions.value, Case):  # the successor form
         note(transitions.value)
         table = {"successors": transitions.value.value}
-    ok, env = attempt(Environment, **table, coords=coords.value, neighbors=neighbors.value,
+    ok, env = attempt(models.Environment, **table, coords=coords.value, neighbors=neighbors.value,
                       action_names=names.value, name=name.value)
     if ok:
         check_environment(env)
@@ -308,10 +294,10 @@ def simulate_and_score(model, seed=0):
 def test_observation_models(drawn):
     which, (env, case) = drawn
     note(f"observation/{which}", case)
-    build = {"tabular": lambda: TabularObservation(case.value),
+    build = {"tabular": lambda: models.TabularObservation(case.value),
              "neighbor": lambda: NeighborNoise(env, case.value),
              "gaussian": lambda: GaussianObservation(env, case.value),
-             "exact": lambda: ExactObservation(env)}[which]
+             "exact": lambda: models.ExactObservation(env)}[which]
     ok, obs = attempt(build)
     if not ok:
         return
@@ -336,7 +322,7 @@ def test_policy_recognition(drawn):
 MODELS = {
     "discrete": lambda: PolicyRecognition(GridWorld(2, 2), NeighborNoise(GridWorld(2, 2), 0.7)),
     "tabular": lambda: PolicyRecognition(GridWorld(1, 3),
-                                         TabularObservation([[0.5, 0.5, 0.0]] * 3)),
+                                         models.TabularObservation([[0.5, 0.5, 0.0]] * 3)),
     "gaussian": lambda: PolicyRecognition(GridWorld(2, 2),
                                           GaussianObservation(GridWorld(2, 2), 0.5)),
 }
@@ -457,7 +443,7 @@ def test_goal_directed_prior(data):
 # ----------------------------------------------------------------------------- em
 EM_MODELS = {
     "neighbor": lambda: PolicyRecognition(ENV, NeighborNoise(ENV, 0.7)),
-    "exact": lambda: PolicyRecognition(ENV, ExactObservation(ENV)),
+    "exact": lambda: PolicyRecognition(ENV, models.ExactObservation(ENV)),
     "gaussian": lambda: PolicyRecognition(ENV, GaussianObservation(ENV, 0.6)),
 }
 PRIORS = {
@@ -658,7 +644,7 @@ def test_corrupt_model_descriptions(which, data):
         value = data.draw(st.sampled_from(DESCRIPTION_VALUES))
         parent[path[-1]] = json.loads(json.dumps(value))
         note(f"description/{path[-1]}")
-    attempt(model_from_description, description)
+    attempt(models.model_from_description, description)
 
 
 # ----------------------------------------------------------------------------- known bugs
@@ -734,7 +720,7 @@ REGRESSIONS = {
                    "models/observations.py GaussianObservation: sigma**2 underflows to 0, "
                    "0/0 = NaN log-likelihoods, reported by pgm as 'log_obs contains NaN' "
                    "(misleading); reject sigma < ~1e-150 or compute (d/sigma)**2"),
-    "obs_description_str": (lambda: model_from_description(
+    "obs_description_str": (lambda: models.model_from_description(
         {"environment": {"kind": "gridworld", "height": 2, "width": 2},
          "observation": "exact"}),
         "models/observations.py observation_from_description: AttributeError "
@@ -742,15 +728,15 @@ REGRESSIONS = {
     "tabular_without_probs": (lambda: __import__("models").observation_from_description(
         {"kind": "tabular"}, _GRID), "models/observations.py observation_from_description: "
         "KeyError 'probs' (model_from_description catches it, the function itself does not)"),
-    "walls_not_pairs": (lambda: environment_from_description(
+    "walls_not_pairs": (lambda: models.environment_from_description(
         {"kind": "gridworld", "height": 3, "width": 3, "walls": [5]}),
         "models/environments.py environment_from_description: tuple(5) TypeError; "
         "model_from_description turns it into the misleading 'incomplete model "
         "description: missing 'int' object is not iterable'"),
-    "successors_str_index": (lambda: Environment(successors=("ab", [[[1.0]]])),
+    "successors_str_index": (lambda: models.Environment(successors=("ab", [[[1.0]]])),
                              "models/environments.py _check_successors: torch.as_tensor(index) "
                              "unguarded: TypeError (ValueError for a ragged index)"),
-    "successors_not_a_pair": (lambda: Environment(successors=5),
+    "successors_not_a_pair": (lambda: models.Environment(successors=5),
                               "models/environments.py: _check_successors(*successors) TypeError "
                               "when successors is not an (index, probs) pair"),
     "rowsparse_lists": (lambda: pgm.RowSparse([[0]], [[0.0]]),
@@ -844,7 +830,7 @@ REGRESSIONS = {
     "em_init_str": (lambda: inference.em(_MODEL, _DEMOS, init="abc"),
                     "inference/em.py _check_args -> action_probabilities: TypeError"),
     "em_enum_impossible": (lambda: inference.em(
-        PolicyRecognition(GridWorld(1, 3), ExactObservation(GridWorld(1, 3))),
+        PolicyRecognition(GridWorld(1, 3), models.ExactObservation(GridWorld(1, 3))),
         Demonstrations([[0, 2]]), max_iter=3, engine="enum"),
         "inference/em.py: with engine='enum' impossible data give an EMResult with "
         "log_likelihood = -inf (history, soft_history, restarts all -inf) instead of "

@@ -15,7 +15,6 @@ import pytest
 import torch
 
 from models import Demonstrations, ExactObservation, GaussianObservation, GridWorld, NeighborNoise
-from models.demonstrations import npzfile
 from pgm.errors import ModelError
 
 
@@ -51,6 +50,8 @@ def test_a_declared_size_beyond_the_cap_is_refused_before_decompressing(tmp_path
     path = tmp_path / "bomb.npz"
     _zip(path, {**GOOD, "states.npy": _npy(np.zeros(2**18, dtype=np.int64))})  # 2 MiB of zeros
     assert path.stat().st_size < 10_000
+    from models.demonstrations import npzfile
+
     monkeypatch.setattr(npzfile, "MAX_NPZ_BYTES", 2**20)
 
     def never(*args, **kwargs):

@@ -228,12 +228,18 @@ def test_missing_file(tmp_path):
         Demonstrations.load(path)
 
 
-def test_truncated_npz_names_the_path(tmp_path):
-    good = tmp_path / "good.npz"
+@pytest.mark.parametrize("suffix", ["npz", "csv"])
+def test_truncated_files_name_the_path(tmp_path, suffix):
+    """Every cut of a .npz (in steps of 7 bytes), and of a .csv up to its column header."""
+    good = tmp_path / f"good.{suffix}"
     discrete(meta=META).save(good)
     raw = good.read_bytes()
-    for cut in sorted(set(range(0, len(raw), 7)) | {len(raw) - 1, len(raw) - 22}):
-        path = tmp_path / f"cut{cut}.npz"
+    if suffix == "npz":
+        cuts = sorted(set(range(0, len(raw), 7)) | {len(raw) - 1, len(raw) - 22})
+    else:
+        cuts = range(0, raw.index(b"\n", raw.index(b"\n") + 1), 3)  # to the column header
+    for cut in cuts:
+        path = tmp_path / f"cut{cut}.{suffix}"
         path.write_bytes(raw[:cut])
         with pytest.raises(ModelError) as info:
             Demonstrations.load(path)
@@ -289,19 +295,6 @@ def test_pickled_npz_is_refused(tmp_path):
     _npz(path, observations=np.array([object()], dtype=object), lengths=np.array([1]))
     with pytest.raises(ModelError, match="pickled.npz"):
         Demonstrations.load(path)
-
-
-def test_truncated_csv_names_the_path(tmp_path):
-    good = tmp_path / "good.csv"
-    discrete(meta=META).save(good)
-    text = good.read_text()
-    header_end = text.index("\n", text.index("\n") + 1)  # end of the column header line
-    for cut in range(0, header_end, 3):
-        path = tmp_path / f"cut{cut}.csv"
-        path.write_text(text[:cut])
-        with pytest.raises(ModelError) as info:
-            Demonstrations.load(path)
-        assert str(path) in str(info.value), cut
 
 
 @pytest.mark.parametrize("body, where", [

@@ -92,6 +92,9 @@ def test_the_directory_is_checked_before_the_fit(tmp_path, cli, data_file, no_fi
     code, _, err = cli("fit", data_file, "--plot", tmp_path / "missing" / "p.png")
     assert code == 1
     one_line(err, "does not exist")
+    code, _, err = cli("fit", data_file, "--output", "/sys/pgm-fit.json")  # read-only, even
+    assert code == 1                                                        # for root
+    one_line(err, "/sys is not writable")
 
 
 def test_a_replaced_fit_keeps_its_mode_and_stale_temporaries_go(tmp_path, cli, data_file):

@@ -14,7 +14,7 @@ from pgm.errors import ImpossibleData, ModelError
 from pgm.files import check_output, same_file
 
 __all__ = ["PROG", "Console", "accuracies", "check_outputs", "label", "load_demos", "title",
-           "true_log_likelihood", "true_policy", "warn"]
+           "true_log_likelihood", "true_policy", "warn", "wrote"]
 
 PROG = "pgm"
 
@@ -49,6 +49,14 @@ def check_outputs(outputs: dict[str, tuple[str | os.PathLike | None, tuple[str, 
             if same_file(given[a], given[b]):
                 raise ModelError(f"{a} and {b} are the same file ({given[a]}); one would "
                                  f"overwrite the other")
+
+
+def wrote(path: str | os.PathLike) -> str:
+    """"wrote PATH", saying so when PATH is a symbolic link (its target was written)."""
+    path = Path(path)
+    if path.is_symlink():
+        return f"wrote {path} (a symbolic link: its target {path.resolve()} was written)"
+    return f"wrote {path}"
 
 
 def load_demos(path: Path):

@@ -33,6 +33,7 @@ from .common import (
     title,
     true_log_likelihood,
     true_policy,
+    wrote,
 )
 
 __all__ = ["add_fit_parser", "check_fit", "cmd_fit", "interrupt_status"]
@@ -171,13 +172,13 @@ def cmd_fit(args) -> int:
                                            true_log_likelihood=job.true_ll),
                        title=title(job.model, job.demos))
     if args.output:  # written by the last checkpoint
-        con.say(f"wrote {args.output}")
+        con.say(wrote(args.output))
     if args.plot:
         from .plots import plot_policies
 
         plot_policies(job.model.env, job.true, result.policy, job.visited, args.plot,
                       goal=job.goal)
-        con.say(f"wrote {args.plot}")
+        con.say(wrote(args.plot))
     return 0
 
 

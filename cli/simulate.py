@@ -15,7 +15,7 @@ from pgm.files import read_bytes
 
 from . import experts
 from .args import MAX_LENGTH, MAX_STEPS, MAX_TRAJECTORIES, UsageError, cell
-from .common import Console, check_outputs, label
+from .common import Console, check_outputs, label, wrote
 
 __all__ = ["ENVS", "GYM_ENVS", "OBSERVATIONS", "check_simulate", "cmd_simulate",
            "environment", "observation", "policy_from"]
@@ -154,9 +154,8 @@ def cmd_simulate(args) -> int:
     policy, extra = policy_from(args.policy, env, args.seed)
     demos = model.simulate(policy, args.trajectories, args.length, seed=args.seed)
     demos.meta.update(true_policy=policy.tolist(), policy=args.policy, **extra)
-    written = demos.save(args.output)
-    via = f" (a symbolic link: wrote {written})" if Path(args.output).is_symlink() else ""
-    con.say(f"wrote {args.output}{via}: {len(demos)} trajectories x {args.length} steps on "
+    demos.save(args.output)
+    con.say(f"{wrote(args.output)}: {len(demos)} trajectories x {args.length} steps on "
             f"{label(env)} ({env.n_states} states, {env.n_actions} actions), "
             f"{args.obs} observations, seed {args.seed}")
     return 0

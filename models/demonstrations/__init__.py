@@ -30,6 +30,7 @@ __all__ = ["Demonstrations", "atomic_write"]  # atomic_write: re-exported from p
 
 _INT64_MAX = 2**63 - 1
 
+
 def _trajectories(seqs, what: str) -> list:
     """The list of per-trajectory sequences ``seqs`` (ModelError if it is not iterable)."""
     if isinstance(seqs, Tensor | np.ndarray) and seqs.ndim == 1:
@@ -56,7 +57,7 @@ def _array(x, trajectory: int, what: str) -> np.ndarray:
     except (TypeError, ValueError, RuntimeError) as exc:
         raise ModelError(f"trajectory {trajectory}: {what} is not a numeric array") from exc
     if arr.dtype.kind == "u" and arr.size and int(arr.max()) > _INT64_MAX:
-        t = int(np.argmax(arr.reshape(len(arr), -1).max(-1) > _INT64_MAX))
+        t = int(np.unravel_index(np.argmax(arr > _INT64_MAX), arr.shape)[0]) if arr.ndim else 0
         raise ModelError(f"trajectory {trajectory}, step {t}: {what} holds an unsigned value "
                          f"beyond the int64 range")
     return arr

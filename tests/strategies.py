@@ -877,7 +877,7 @@ def csv_text_case(draw) -> Case:
     corrupt), a header (valid, duplicated, mixed, reordered, unknown columns), rows of cells of
     every kind in CSV_CELLS (or, for kind ``csv/clean``, only valid cells in time order), blank
     lines, CRLF line ends, a byte order mark. Value: (text, whether a bad cell sits in a
-    column that is read, whether the file is valid and must load)."""
+    column that is read, whether the file is valid and must load, the drawn cells' kinds)."""
     clean = draw(st.booleans())
     meta = draw(st.sampled_from(["none", "valid"] + ([] if clean else ["bad_json", "list"])))
     lines = {"none": [], "valid": ['# pgm {"a": 1}'], "bad_json": ["# pgm {not"],
@@ -892,21 +892,21 @@ def csv_text_case(draw) -> Case:
         header = draw(st.permutations(header))
     lines.append(",".join(header))
     lines += _csv_rows(draw, header, draw(st.integers(1 if clean else 0, 5)), clean)
-    poisoned = any(p for p in lines if p is True)
+    poisoned = any(p is True for p in lines)
+    cells = sorted({p for p in lines if isinstance(p, Case)}, key=lambda c: c.kind)
     lines = [p for p in lines if isinstance(p, str)]
     end = draw(st.sampled_from(["\n", "\r\n"]))
     bom = "\ufeff" if draw(st.integers(0, 9)) == 0 else ""
-    valid = clean
     return Case(f"csv/{'clean' if clean else 'mixed'}_meta_{meta}",
-                (bom + end.join(lines) + end, poisoned, valid))
+                (bom + end.join(lines) + end, poisoned, clean, [c.kind for c in cells]))
 
 
 def _csv_rows(draw, header: list[str], n: int, clean: bool) -> list:
-    """``n`` CSV rows under ``header`` (and blank lines); a True after a row whose bad cell
-    sits in a column that is read."""
+    """``n`` CSV rows under ``header`` (and blank lines); after each row the Cases of its drawn
+    cells, and True if a bad one sits in a column that is read."""
     out: list = []
     for t in range(n):
-        cells, bad = [], False
+        cells, drawn, bad = [], [], False
         for column in header:
             if column in ("trajectory", "time") and (clean or draw(st.booleans())):
                 cells.append(str(0 if column == "trajectory" else t))
@@ -918,7 +918,8 @@ def _csv_rows(draw, header: list[str], n: int, clean: bool) -> list:
             case = draw(kind("csv_cell", CSV_CELLS, prefer=("int",)))
             bad |= column != "other" and case.kind[len("csv_cell/"):] in CSV_BAD
             cells.append(case.value)
-        out += [",".join(cells)] + ([True] if bad else [])
+            drawn.append(case)
+        out += [",".join(cells), *drawn] + ([True] if bad else [])
         if draw(st.integers(0, 5)) == 0:
             out.append("")
     return out

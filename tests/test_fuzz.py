@@ -359,7 +359,7 @@ def test_demonstrations(tmp_path_factory, which, data):
         path = folder / f"d{suffix}"
         ok, _ = attempt(demos.save, path)
         assert ok, f"valid demonstrations could not be saved as {suffix}"
-        ok, back = attempt(Demonstrations.load, path)
+        ok, back = _loaded(path)
         assert ok, back
         assert len(back) == len(demos) and same_observations(back, demos)
 
@@ -506,7 +506,7 @@ def test_corrupt_demonstrations_files(tmp_path_factory, which, discrete, data):
     path = folder / f"d{which}"
     model.simulate(torch.zeros(model.n_states, dtype=torch.long), 2, 3, seed=0).save(path)
     path.write_bytes(mutate(path.read_bytes(), data))
-    ok, demos = attempt(Demonstrations.load, path)
+    ok, demos = _loaded(path)
     if ok:
         attempt(model.log_likelihood, demos, torch.zeros(model.n_states, dtype=torch.long))
     else:
@@ -550,8 +550,8 @@ def test_csv_texts(tmp_path_factory, text):
     newlines), headers duplicated, mixed or reordered, blank lines, CRLF, byte order marks,
     corrupt metadata: a ModelError naming the file and a real line, or data in which no
     underscore, non-ASCII digit or text cell was read as a number."""
-    body, poisoned, valid = text.value
-    note(text, "csv/poisoned" if poisoned else "csv/no_bad_cell")
+    body, poisoned, valid, cells = text.value
+    note(text, "csv/poisoned" if poisoned else "csv/no_bad_cell", *cells)
     path = tmp_path_factory.mktemp("csv") / "d.csv"
     path.write_bytes(body.encode("utf-8"))
     ok, demos = _loaded(path)

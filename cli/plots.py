@@ -7,11 +7,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from models.demonstrations import atomic_write
 from models.environments import Environment, GridWorld
 from pgm.errors import ModelError
+from pgm.files import atomic_write
 
-__all__ = ["plot_policies", "ARROWS"]
+__all__ = ["ARROWS", "PLOT_MAX_CELLS", "check_plottable", "plot_policies"]
+
+#: Most grid cells (walls included) a policy map draws: two 50 x 50 panels took 25 s and 0.5 GB
+#: (two 100 x 100 ones 104 s and 0.9 GB) on a 2-core machine; matplotlib draws cell by cell.
+PLOT_MAX_CELLS = 2500
 
 #: (dx, dy) in plot coordinates (x = column, y = row, rows grow downwards) per action name.
 ARROWS = {
@@ -30,17 +34,34 @@ _GOAL = "#f2b701"
 _FORMATS = ("png", "svg", "pdf")
 
 
-def _grid(env: Environment):
-    """(cells (S, 2) int rows/cols, height, width, wall cells) of a grid-like environment."""
+def check_plottable(env: Environment) -> tuple[np.ndarray, int, int]:
+    """(cells (S, 2) int rows/cols from 0, height, width) of a grid-like environment;
+    ModelError without coordinates or above PLOT_MAX_CELLS cells."""
     if env.coords is None:
         raise ModelError(f"cannot plot the policy of {env!r}: it has no coords (S, 2) giving "
                          f"each state's (row, col) cell")
-    cells = np.rint(env.coords.numpy()).astype(int)
+    coords = env.coords.numpy()
+    if np.abs(coords).max() > PLOT_MAX_CELLS:
+        raise ModelError(f"the coords of {env!r} reach {np.abs(coords).max():g}; a policy map "
+                         f"draws at most PLOT_MAX_CELLS = {PLOT_MAX_CELLS} cells")
+    cells = np.rint(coords).astype(np.int64)
     if isinstance(env, GridWorld):
-        height, width, walls = env.height, env.width, list(env.walls)
+        height, width = env.height, env.width
     else:
         cells = cells - cells.min(0)
         height, width = (int(v) + 1 for v in cells.max(0))
+    if height * width > PLOT_MAX_CELLS:
+        raise ModelError(f"a {height}x{width} policy map has more than PLOT_MAX_CELLS = "
+                         f"{PLOT_MAX_CELLS} cells; plot a smaller grid")
+    return cells, height, width
+
+
+def _grid(env: Environment):
+    """(cells (S, 2) int rows/cols, height, width, wall cells) of a grid-like environment."""
+    cells, height, width = check_plottable(env)
+    if isinstance(env, GridWorld):
+        walls = list(env.walls)
+    else:
         free = {tuple(c) for c in cells.tolist()}
         walls = [(r, c) for r in range(height) for c in range(width) if (r, c) not in free]
     return cells, height, width, walls
@@ -96,6 +117,24 @@ def _draw(ax, env, cells, height, width, walls, policy, visited, goal, wrong, ti
     ax.set_title(title, fontsize=11)
 
 
+def _legend(fig, walls: bool, visited: bool, goal: bool, wrong: bool) -> None:
+    """The figure's legend: the wall, visited, goal and wrong-action marks that it uses."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles = [Patch(facecolor=_WALL, edgecolor=_WALL, label="wall")] if walls else []
+    if visited:
+        handles.append(Patch(facecolor=_VISITED, edgecolor=_GRID_LINE, label="visited"))
+    if goal:
+        handles.append(Line2D([], [], marker="*", linestyle="none", color=_GOAL,
+                              markeredgecolor="#8a6a00", markersize=10, label="goal"))
+    if wrong:
+        handles.append(Line2D([], [], color=_WRONG, linewidth=2, label="wrong action"))
+    if handles:
+        fig.legend(handles=handles, loc="outside lower center", ncol=len(handles),
+                   frameon=False, fontsize=9)
+
+
 def plot_policies(env: Environment, true_policy, fitted_policy, visited, path,
                   goal=None, title: str | None = None) -> Path:
     """Draw the true and the recovered policy side by side and save the figure to ``path``.
@@ -119,8 +158,6 @@ def plot_policies(env: Environment, true_policy, fitted_policy, visited, path,
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
 
     path = Path(path)
     fmt = path.suffix.lstrip(".").lower()
@@ -157,17 +194,7 @@ def plot_policies(env: Environment, true_policy, fitted_policy, visited, path,
               "true policy")
         _draw(axes[1], env, cells, height, width, walls, fitted, visited, goal, wrong,
               f"recovered policy ({score})")
-    handles = [Patch(facecolor=_WALL, edgecolor=_WALL, label="wall")] if walls else []
-    if visited is not None:
-        handles.append(Patch(facecolor=_VISITED, edgecolor=_GRID_LINE, label="visited"))
-    if goal is not None:
-        handles.append(Line2D([], [], marker="*", linestyle="none", color=_GOAL,
-                              markeredgecolor="#8a6a00", markersize=10, label="goal"))
-    if true is not None:
-        handles.append(Line2D([], [], color=_WRONG, linewidth=2, label="wrong action"))
-    if handles:
-        fig.legend(handles=handles, loc="outside lower center", ncol=len(handles),
-                   frameon=False, fontsize=9)
+    _legend(fig, bool(walls), visited is not None, goal is not None, true is not None)
     if title:
         fig.suptitle(title, fontsize=10, color="#404040")
     atomic_write(path, lambda f: fig.savefig(f, format=fmt, dpi=150))

@@ -117,9 +117,12 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object]) -
     Readers see the old file or the complete new one, never a part; on any error (or Ctrl-C)
     the old file is intact and the temporary removed. Returns the file written: ``path``, or
     the target of the symbolic link ``path``. Raises ModelError for an existing target that is
-    not a regular file, and OSError naming the target (not the temporary) when writing fails.
+    not a regular file or a missing directory, and OSError naming the target (not the
+    temporary) when writing fails.
     """
     target, existing = _target(path)
+    if not target.parent.is_dir():
+        raise ModelError(f"cannot write {path}: the directory {target.parent} does not exist")
     _remove_stale(target)
     tmp = None
     try:

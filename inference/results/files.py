@@ -28,12 +28,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from models.demonstrations import atomic_write
 from models.priors import Prior, for_table
 from models.protocol import PolicyModel
 from models.recognition import model_from_description
 from models.registry import build
 from pgm.errors import ModelError
+from pgm.files import atomic_write, read_bytes
 
 from .codec import Reader, plain, short
 from .kinds import kind_of, lookup
@@ -174,28 +174,16 @@ def save(path: str | os.PathLike, result, model: PolicyModel | None = None, *,
     """
     path = Path(path)
     text = _dumps(to_record(result, model, prior=prior, extra=extra))  # fail before the disk
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise ModelError(f"cannot write {path}: the directory {parent} does not exist")
     atomic_write(path, lambda f: f.write(text.encode("utf-8")))
     return path
 
 
 def _parse(path: Path) -> dict:
-    if not path.exists():
-        raise ModelError(f"no such result file: {path}")
-    if not path.is_file():
-        raise ModelError(f"{path} is not a regular file (a result is a .json file written by "
-                         f"inference.save)")
-    if path.stat().st_size > MAX_BYTES:
-        raise ModelError(f"{path} is {path.stat().st_size} bytes, more than a result file may "
-                         f"be ({MAX_BYTES}); not read")
+    data = read_bytes(path, MAX_BYTES, "result file")  # regular files only, bounded
     try:
-        text = path.read_bytes().decode("utf-8")
+        text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ModelError(f"{path} is not a JSON result file: not UTF-8 text ({exc})") from exc
-    except OSError as exc:
-        raise ModelError(f"cannot read the result file {path}: {exc.strerror or exc}") from exc
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:

@@ -371,8 +371,12 @@ def test_not_a_fit_file(tmp_path, content):
 def test_missing_file_and_directory(tmp_path):
     with pytest.raises(ModelError, match="no such result file"):
         load_fit(tmp_path / "nope.json")
-    with pytest.raises(ModelError, match="not a regular file"):
+    with pytest.raises(ModelError, match="is a directory, not a result file"):
         load_fit(tmp_path)
+    fifo = tmp_path / "fifo.json"
+    os.mkfifo(fifo)
+    with pytest.raises(ModelError, match="FIFO"):  # refused without waiting for a writer
+        load_fit(fifo)
 
 
 def test_loading_never_unpickles(tmp_path, fitted, monkeypatch):

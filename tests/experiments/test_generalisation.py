@@ -135,8 +135,8 @@ TINY = Study(sizes=(4,), n_traj=(1, 2), experts=("goal",), priors=("uniform", "g
 
 
 def _strip(records):
-    return sorted((json.dumps({k: v for k, v in r.items() if k not in TIMINGS}, sort_keys=True)
-                   for r in records))
+    return sorted(json.dumps({k: v for k, v in r.items() if k not in TIMINGS}, sort_keys=True)
+                   for r in records)
 
 
 def test_an_interrupted_run_resumes_with_only_the_missing_fits(tmp_path):

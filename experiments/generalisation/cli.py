@@ -86,8 +86,9 @@ def main(argv=None) -> int:
             "workers": args.workers, "minutes": round((time.perf_counter() - start) / 60, 1),
             "new_results": new, "reduction": args.reduction}, keep=args.resume)
     log = read_log(log_path)
-    reduction = args.reduction or next(
-        (r["reduction"] for r in reversed(log) if r.get("reduction")), "")
+    # the reduction of the latest invocation that fitted (a full rerun has none)
+    reduction = args.reduction if not args.report_only or not log else \
+        log[-1].get("reduction", "")
     md = RESULTS / f"{study.name}.md"
     md.write_text(build_report(study, records, log, args.command, reduction))
     png = plot(study, records, RESULTS / f"{study.name}.png")

@@ -71,7 +71,8 @@ def _notes(recs: list[dict], prior: str) -> str:
         notes.append(text)
     tie, _, _ = mean_se([value(r, "undetermined_unvisited") for r in recs])
     if tie > 0:
-        notes.append(f"undetermined on {tie:.0%} of unvisited states (scored at chance)")
+        share = f"{tie:.0%}" if tie >= 0.01 else f"{tie:.1%}"
+        notes.append(f"undetermined on {share} of unvisited states (scored at chance)")
     return "; ".join(notes)
 
 

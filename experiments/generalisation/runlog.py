@@ -31,12 +31,14 @@ def log_invocation(path: Path, entry: dict, keep: bool) -> list[dict]:
 
 
 def git_commit() -> str:
-    """HEAD of the repository, noting uncommitted changes."""
+    """HEAD of the repository, noting uncommitted changes (outside experiments/results, which
+    a run itself rewrites)."""
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
                               text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, capture_output=True,
-                               text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", ".",
+                                ":(exclude)experiments/results"], cwd=ROOT,
+                               capture_output=True, text=True, check=True).stdout.strip()
         return head + (" (working tree with uncommitted changes)" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"

@@ -148,16 +148,81 @@ class ChainModel(PolicyModel):
         return torch.cat(out) if out else torch.empty(0, B, dtype=torch.float64)
 
     def statistics(self, demos: Demonstrations, policy, *, engine: str = "chain") -> Statistics:
-        if engine != "chain":
-            raise pgm.ModelError(f"{type(self).__name__} has the E-step engine 'chain' only, "
-                                 f"got {engine!r}")
+        """The E-step by the fast engine (``engine="chain"``) or by TraceEnum on the model's
+        ``pyro_model`` (``"enum"``, :meth:`enum_counts`)."""
+        if engine not in ("chain", "enum"):
+            raise pgm.ModelError(f"{type(self).__name__} has the E-step engines 'chain' and "
+                                 f"'enum', got {engine!r}")
         table = self.action_table(policy)
+        if engine == "enum":
+            return self.project(self.enum_counts(demos, table), table)
         init, trans = self.chain_initial(table), self.chain_transitions(table)
         total = None
         for rows, ev in self._chunks(demos):
             part = pgm.expected_counts(init, trans, ev, demos.lengths[rows])
             total = part if total is None else _add(total, part)
         return self.project(total, table)
+
+    # ------------------------------------------------------------------ the Pyro program
+    def _program(self):
+        program = getattr(self, "pyro_model", None)
+        if program is None:
+            raise pgm.ModelError(f"{type(self).__name__} declares no pyro_model(demos, policy, "
+                                 f"initial_tilt=, transition_tilt=): it has no TraceEnum path")
+        return program
+
+    def enum_counts(self, demos: Demonstrations, table: Tensor) -> pgm.Counts:
+        """The hidden chain's expected counts by TraceEnum on ``pyro_model``: the gradients of
+        the exact ``log p(y)`` with respect to zero tilts on the first hidden state (H,) and on
+        each transition (H, H) of the chain (both declared by the program)."""
+        H = self.n_hidden
+        init_tilt = torch.zeros(H, dtype=torch.float64, requires_grad=True)
+        trans_tilt = torch.zeros(H, H, dtype=torch.float64, requires_grad=True)
+        ll = pgm.enum.log_likelihood(self._program(), demos, table, initial_tilt=init_tilt,
+                                     transition_tilt=trans_tilt, max_plate_nesting=1)
+        if torch.isneginf(ll):
+            chain = self.log_likelihood(demos, table)  # raises ImpossibleData where it applies
+            raise pgm.ModelError(f"TraceEnum gives log-likelihood -inf under this policy, but "
+                                 f"the chain engine finds the data possible (log-likelihood "
+                                 f"{float(chain.sum()):.6g}): the enumeration underflowed; use "
+                                 f"engine='chain'")
+        n0, n = torch.autograd.grad(ll, (init_tilt, trans_tilt), allow_unused=True,
+                                    materialize_grads=True)  # no transition when all T_b = 1
+        # the gradients carry round-off (~1e-17) where a count is exactly zero: impossible
+        # transitions must stay at zero, or log T = -inf would poison the M-step
+        n = n.clamp(min=0) * (_dense(self.chain_transitions(table)) > float("-inf"))
+        n0 = n0.clamp(min=0) * (self.chain_initial(table) > float("-inf"))
+        return pgm.Counts(ll.detach().reshape(1), n, n0)
+
+    def check_consistency(self, demos: Demonstrations, policy=None, *, n_trajectories: int = 3,
+                          rtol: float = 1e-9) -> float:
+        """Compare the fast engine with TraceEnum on ``pyro_model``, trajectory by trajectory.
+
+        The first ``n_trajectories`` trajectories of ``demos`` are scored alone by both under
+        ``policy`` (default: the uniform stochastic table, under which most data are
+        possible). Returns the largest difference relative to ``max(1, |log p(y_b)|)``;
+        raises ModelError naming the trajectory and both values where it exceeds ``rtol`` (an
+        observation model whose ``log_likelihood`` and ``distribution`` disagree, a potential
+        declared differently in the two places, a dtype that loses precision).
+        """
+        program = self._program()
+        shape = (*self.policy_shape, self.n_actions)
+        table = self.action_table(torch.full(shape, 1.0 / self.n_actions, dtype=torch.float64)
+                                  if policy is None else policy)
+        worst = 0.0
+        for b in range(min(int(n_trajectories), len(demos))):
+            one = demos[[b]]
+            fast = float(self.log_likelihood(one, table)[0])
+            slow = float(pgm.enum.log_likelihood(program, one, table, max_plate_nesting=1))
+            gap = abs(fast - slow) / max(1.0, abs(fast))
+            if not gap <= rtol:
+                raise pgm.ModelError(
+                    f"{type(self).__name__}: the fast engine and the Pyro program disagree on "
+                    f"trajectory {b}: log p(y) = {fast!r} (chain) vs {slow!r} (TraceEnum), "
+                    f"{gap:.3g} relative > rtol = {rtol:g}; check that the observation model's "
+                    f"log_likelihood and distribution (and their dtypes) describe one model")
+            worst = max(worst, gap)
+        return worst
 
 
 def _dense(log_trans: Tensor | pgm.RowSparse) -> Tensor:

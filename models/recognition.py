@@ -36,6 +36,7 @@ from .observations import ObservationModel, observation_from_description
 from .policies import action_probabilities, policy_successor_probs, policy_transitions
 from .protocol import Statistics
 from .registry import build, register
+from .sites import observe
 
 __all__ = ["Potentials", "PolicyRecognition", "model_from_description"]
 
@@ -206,32 +207,6 @@ class PolicyRecognition(ChainModel):
         n0 = stats.initial_counts
         return self.with_initial(n0 / n0.sum())
 
-    def statistics(self, demos: Demonstrations, policy, *, engine: str = "chain") -> Statistics:
-        """The E-step by the fast engine (``engine="chain"``) or by TraceEnum on
-        :meth:`pyro_model` (``"enum"``: the counts are gradients of the exact log-likelihood
-        with respect to zero tilts on the initial state and on each transition)."""
-        if engine != "enum":
-            return super().statistics(demos, policy, engine=engine)
-        table = self.action_table(policy)
-        S = self.n_states
-        init_tilt = torch.zeros(S, dtype=torch.float64, requires_grad=True)
-        trans_tilt = torch.zeros(S, S, dtype=torch.float64, requires_grad=True)
-        ll = pgm.enum.log_likelihood(self.pyro_model, demos, table, initial_tilt=init_tilt,
-                                     transition_tilt=trans_tilt, max_plate_nesting=1)
-        if torch.isneginf(ll):
-            chain = self.log_likelihood(demos, table)  # raises ImpossibleData where it applies
-            raise ModelError(f"TraceEnum gives log-likelihood -inf under this policy, but the "
-                             f"chain engine finds the data possible (log-likelihood "
-                             f"{float(chain.sum()):.6g}): the enumeration underflowed; use "
-                             f"engine='chain'")
-        n0, n = torch.autograd.grad(ll, (init_tilt, trans_tilt), allow_unused=True,
-                                    materialize_grads=True)  # no transition when all T_b = 1
-        # the gradients carry round-off (~1e-17) where a count is exactly zero: impossible
-        # transitions must stay at zero, or log T = -inf would poison the M-step
-        n = n.clamp(min=0) * (self.transition_matrix(table) > 0)
-        n0 = n0.clamp(min=0) * (self.initial > 0)
-        return self.project(pgm.Counts(ll.detach().reshape(1), n, n0), table)
-
     def posterior(self, demos: Demonstrations, policy) -> pgm.Posterior:
         """Exact state posterior under ``policy`` by the fast engine."""
         return pgm.forward_backward(*self.potentials(demos, policy))
@@ -306,7 +281,7 @@ class PolicyRecognition(ChainModel):
         return torch.where(valid, states, torch.full_like(states, -1))
 
     def _observe(self, t: int, s: Tensor, y: Tensor, observed: Tensor) -> None:
-        pyro.sample(f"y_{t}", self.observation.distribution(s).mask(observed[t]), obs=y[t])
+        observe(f"y_{t}", self.observation.distribution(s), y[t], observed[t])
 
     # ------------------------------------------------------------------ simulation
     def simulate(self, policy, n_trajectories: int, length: int,

@@ -10,12 +10,14 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from models.priors.base import ties
+from models.priors.base import TIE_RTOL, ties
 from models.protocol import PolicyModel, Statistics
+from pgm.errors import ModelError
 
 from .result import EMResult
 
-__all__ = ["Fit", "soft_update", "soft_scores", "uniform_table"]
+__all__ = ["Fit", "checked_m_step", "checked_soft_m_step", "soft_update", "soft_scores",
+           "uniform_table"]
 
 #: A state left fewer than this many times in expectation keeps its row in the soft update
 #: (dividing subnormal counts would not give a distribution).
@@ -23,7 +25,12 @@ _UNVISITED = 1e-200
 
 
 def uniform_table(model: PolicyModel) -> Tensor:
-    """The (*policy_shape, A) uniform stochastic table."""
+    """The (*policy_shape, A) stochastic table the soft phase starts from: uniform, or the
+    model's ``soft_start()`` where it has one (a model of several policies breaks their
+    symmetry there: identical policies get identical counts, a fixed point of EM)."""
+    start = getattr(model, "soft_start", None)
+    if callable(start):
+        return start()
     A = model.n_actions
     return torch.full((*model.policy_shape, A), 1.0 / A, dtype=torch.float64)
 
@@ -83,7 +90,7 @@ class Fit:
                 break
             model = next_model
             w = soft_update(stats, w) if map_prior is None else \
-                map_prior.m_step(stats.action_counts, w)
+                checked_soft_m_step(map_prior, stats.action_counts, w, A)
         return model, w, stats, history, converged
 
     def hard(self, model: PolicyModel, policy: Tensor, state, max_iter: int) -> EMResult:
@@ -102,13 +109,80 @@ class Fit:
             if len(history) > 1 and objective - history[-2] < self.tol:
                 converged = True
                 break
-            new, new_state = self.prior.m_step_joint(stats.q, policy, state)
+            new, new_state = checked_m_step(self.prior, stats.q, policy, state, A)
             if torch.equal(new, policy) and next_model is model and new_state is None:
                 converged = True
                 break
             policy, model, state = new, next_model, new_state
         objective, policy, model, state, stats = best
         return result_at(policy, objective, stats, model, state, history, converged)
+
+
+def _prior_name(prior) -> str:
+    """The class of the prior whose M-step runs (the one inside ``Independent``)."""
+    return type(getattr(prior, "prior", prior)).__name__
+
+
+def _worse(new: float, old: float) -> bool:
+    return new < old - TIE_RTOL * (1 + abs(old))
+
+
+def checked_m_step(prior, q: Tensor, policy: Tensor, state, n_actions: int):
+    """The prior's (pi, z) M-step of ``q`` from ``(policy, state)``, checked: ModelError naming
+    the prior's class if it fails, returns anything but an integer tensor of the table's shape
+    with actions in range, or lowers its own objective ``sum_s Q[s, pi_s] + log p(pi, z)``."""
+    name, shape = _prior_name(prior), tuple(policy.shape)
+    try:
+        new, new_state = prior.m_step_joint(q, policy, state)
+    except (TypeError, RuntimeError, IndexError) as exc:
+        raise ModelError(f"the M-step of the prior {name} failed ({type(exc).__name__}: "
+                         f"{exc}); m_step(Q, current) must return the policy as an integer "
+                         f"tensor of shape {shape}") from exc
+    if not isinstance(new, Tensor) or new.is_floating_point() or new.dtype == torch.bool \
+            or tuple(new.shape) != shape:
+        what = f"a {new.dtype} tensor of shape {tuple(new.shape)}" if isinstance(new, Tensor) \
+            else f"a {type(new).__name__}"
+        raise ModelError(f"{name}.m_step returned {what}; it must return the policy as an "
+                         f"integer (torch.long) tensor of shape {shape}")
+    if ((new < 0) | (new >= n_actions)).any():
+        raise ModelError(f"{name}.m_step returned actions outside 0..{n_actions - 1}")
+    new = new.long()
+
+    def objective(p, z) -> float:
+        return float(q.gather(-1, p[..., None]).sum()) + prior.log_joint(p, z, n_actions)
+
+    before, after = objective(policy, state), objective(new, new_state)
+    if _worse(after, before):
+        raise ModelError(f"{name}.m_step returned a policy that lowers its own objective "
+                         f"sum_s Q[s, pi_s] + log p(pi) from {before!r} to {after!r}; an M-step "
+                         f"must not (keep the current action where nothing is gained), or EM's "
+                         f"objective oscillates")
+    return new, new_state
+
+
+def checked_soft_m_step(prior, counts: Tensor, w: Tensor, n_actions: int) -> Tensor:
+    """A stochastic prior's M-step of the expected action counts from the table ``w``,
+    checked: a float table of ``w``'s shape whose rows are distributions and that does not
+    lower ``sum C log w + log p(w)`` (ModelError naming the prior's class otherwise)."""
+    name = _prior_name(prior)
+    new = prior.m_step(counts, w)
+    if not isinstance(new, Tensor) or not new.is_floating_point() or new.shape != w.shape:
+        what = f"shape {tuple(new.shape)}" if isinstance(new, Tensor) else type(new).__name__
+        raise ModelError(f"{name}.m_step returned {what}; a stochastic prior's M-step returns "
+                         f"a float table of shape {tuple(w.shape)}")
+    new = new.double()
+    if not (torch.isfinite(new).all() and (new >= 0).all()
+            and torch.allclose(new.sum(-1), torch.ones(()).double(), atol=1e-8)):
+        raise ModelError(f"{name}.m_step returned a table whose rows are not distributions")
+
+    def objective(table) -> float:
+        return float(torch.xlogy(counts, table).sum()) + prior.log_prob(table, n_actions)
+
+    before, after = objective(w), objective(new)
+    if _worse(after, before):
+        raise ModelError(f"{name}.m_step lowered its objective sum C log w + log p(w) from "
+                         f"{before!r} to {after!r}")
+    return new
 
 
 def result_at(policy: Tensor, objective: float, stats: Statistics, model: PolicyModel, state,

@@ -7,8 +7,14 @@ Each model is a small class with four duties:
 * ``distribution(states)``: the torch distribution of ``y`` given a tensor of states, for the
   Pyro program (batch shape = ``states.shape``);
 * ``sample(states, generator)``: draws ``y`` for a 1-D tensor of states;
-* ``describe()``: a JSON-able dict that :func:`observation_from_description` turns back into
-  the model.
+* ``describe()``: a JSON-able dict ``{"kind": ..., parameters}`` that
+  :func:`observation_from_description` turns back into the model through the registry
+  (:mod:`models.registry`): a class registered with ``register("observation", kind)`` and a
+  ``from_description(description, env)`` classmethod round-trips like a built-in one.
+
+Optional: ``check(y, trajectory)`` (the default checks the kind, the range ``0..n_symbols-1``
+of discrete symbols when ``n_symbols`` is set and the finiteness of continuous rows) and, for
+discrete models, ``n_symbols`` (Y; without it the fast engine uses dense evidence).
 
 Discrete observations are int64 with ``-1`` for a missing one; continuous ones are (..., d)
 float64 with a NaN row for a missing one. Padding uses the same marker.
@@ -30,6 +36,7 @@ from pgm.draws import categorical
 from pgm.errors import ModelError
 
 from .environments import Environment
+from .registry import build, register
 
 __all__ = ["ObservationModel", "TabularObservation", "ExactObservation", "NeighborNoise",
            "GaussianObservation", "observation_from_description"]
@@ -66,21 +73,53 @@ class ObservationModel(ABC):
         """``y`` with missing entries replaced by a valid placeholder (for masked Pyro sites)."""
         return y.clamp(min=0) if self.discrete else torch.nan_to_num(y, nan=0.0)
 
-    @abstractmethod
     def check(self, y: Tensor, trajectory: int) -> None:
-        """Raise ModelError if one trajectory's observations (T,) or (T, d) are out of range."""
+        """Raise ModelError if one trajectory's observations (T,) or (T, d) are out of range.
+
+        The default checks the kind: discrete observations are a 1-D integer sequence with
+        values >= -1 (and < ``n_symbols`` when the model has it); continuous ones a (T, d)
+        float array (d = ``dim`` when the model has it) whose rows are finite or all NaN.
+        Override it to check more (a model's own range of values).
+        """
+        if self.discrete:
+            if y.dim() != 1 or y.is_floating_point():
+                raise ModelError(f"trajectory {trajectory}: discrete observations must be a "
+                                 f"1-D integer sequence, got dtype {y.dtype} and shape "
+                                 f"{tuple(y.shape)}")
+            top = getattr(self, "n_symbols", None)
+            bad = (y < -1) if top is None else (y < -1) | (y >= top)
+            if bad.any():
+                t = int(bad.nonzero()[0, 0])
+                allowed = "negative" if top is None else f"outside 0..{top - 1}"
+                raise ModelError(f"trajectory {trajectory}, time step {t}: observation "
+                                 f"{int(y[t])} is {allowed} (use -1 for a missing one)")
+            return
+        dim = getattr(self, "dim", None)
+        if y.dim() != 2 or not y.is_floating_point() or (dim is not None and y.shape[1] != dim):
+            raise ModelError(f"trajectory {trajectory}: continuous observations must be a "
+                             f"(T, {dim or 'd'}) float array, got shape {tuple(y.shape)}")
+        nan = torch.isnan(y)
+        bad = (nan.any(-1) & ~nan.all(-1)) | torch.isinf(y).any(-1)
+        if bad.any():
+            t = int(bad.nonzero()[0, 0])
+            raise ModelError(f"trajectory {trajectory}, time step {t}: observation "
+                             f"{y[t].tolist()} is infinite or partly NaN (a missing observation "
+                             f"is a row of NaN)")
 
     def symbol_table(self, max_states: int) -> tuple[Tensor, Tensor] | None:
         """The states each observation symbol allows, for :class:`pgm.SparseEvidence`.
 
         Returns (index, values) (Y, K): ``values[y, k] = log p(y | s = index[y, k])`` over the
-        states with p(y | s) > 0 (empty slots: -inf), or ``None`` for continuous observations
-        or when some symbol allows more than ``max_states`` states. Built from
+        states with p(y | s) > 0 (empty slots: -inf), or ``None`` for continuous observations,
+        for a discrete model without ``n_symbols`` (Y, the number of symbols; the engine then
+        uses dense evidence) or when some symbol allows more than ``max_states`` states. Built from
         :meth:`log_likelihood` in blocks of symbols (O(Y S) time, O(256 S) memory) and cached.
         """
         cache = self.__dict__.setdefault("_symbol_tables", {})
         if max_states not in cache:
-            cache[max_states] = self._build_symbol_table(max_states) if self.discrete else None
+            # a discrete model without n_symbols cannot list its symbols: dense evidence
+            known = self.discrete and getattr(self, "n_symbols", None) is not None
+            cache[max_states] = self._build_symbol_table(max_states) if known else None
         return cache[max_states]
 
     def _build_symbol_table(self, max_states: int) -> tuple[Tensor, Tensor] | None:
@@ -96,6 +135,7 @@ class ObservationModel(ABC):
         return torch.cat([t.indices for t in tops]), torch.cat([t.values for t in tops])
 
 
+@register("observation", "tabular")
 class TabularObservation(ObservationModel):
     """Discrete observations from a table: ``p(y = k | s) = probs[s, k]``.
 
@@ -123,20 +163,15 @@ class TabularObservation(ObservationModel):
     def sample(self, states: Tensor, generator: torch.Generator | None = None) -> Tensor:
         return categorical(self.probs[states], generator)
 
-    def check(self, y: Tensor, trajectory: int) -> None:
-        if y.dim() != 1 or y.is_floating_point():
-            raise ModelError(f"trajectory {trajectory}: discrete observations must be a 1-D "
-                             f"integer sequence, got dtype {y.dtype} and shape {tuple(y.shape)}")
-        bad = (y < -1) | (y >= self.n_symbols)
-        if bad.any():
-            t = int(bad.nonzero()[0, 0])
-            raise ModelError(f"trajectory {trajectory}, time step {t}: observation {int(y[t])} "
-                             f"is outside 0..{self.n_symbols - 1} (use -1 for a missing one)")
-
     def describe(self) -> dict:
         return {"kind": "tabular", "probs": self.probs.tolist()}
 
+    @classmethod
+    def from_description(cls, description: dict, env: Environment) -> TabularObservation:
+        return cls(_need(description, "probs"))
 
+
+@register("observation", "exact")
 class ExactObservation(TabularObservation):
     """The state itself is observed: ``y_t = s_t`` (a fully observed Markov chain)."""
 
@@ -146,7 +181,12 @@ class ExactObservation(TabularObservation):
     def describe(self) -> dict:
         return {"kind": "exact"}
 
+    @classmethod
+    def from_description(cls, description: dict, env: Environment) -> ExactObservation:
+        return cls(env)
 
+
+@register("observation", "neighbor_noise")
 class NeighborNoise(ObservationModel):
     """The observed cell is the true one with probability ``p_correct``, else a uniformly chosen
     neighbour of it (``env.neighbors``); a state without neighbours is always observed exactly.
@@ -229,11 +269,12 @@ class NeighborNoise(ObservationModel):
         moved = self.neighbor_index[states, pick]
         return torch.where(stay, states, moved)
 
-    def check(self, y: Tensor, trajectory: int) -> None:
-        TabularObservation.check(self, y, trajectory)
-
     def describe(self) -> dict:
         return {"kind": "neighbor_noise", "p_correct": self.p_correct}
+
+    @classmethod
+    def from_description(cls, description: dict, env: Environment) -> NeighborNoise:
+        return cls(env, _need(description, "p_correct"))
 
 
 class _Normal(Normal):
@@ -256,6 +297,7 @@ SIGMA_MIN = 1e-150
 SIGMA_MAX = 1e300
 
 
+@register("observation", "gaussian")
 class GaussianObservation(ObservationModel):
     """Real observations in coordinate space: ``y_t ~ N(coords[s_t], sigma^2 I)``, y (d,).
 
@@ -288,45 +330,31 @@ class GaussianObservation(ObservationModel):
         noise = torch.randn(states.shape + (self.dim,), dtype=torch.float64, generator=generator)
         return self.coords[states] + self.sigma * noise
 
-    def check(self, y: Tensor, trajectory: int) -> None:
-        if y.dim() != 2 or y.shape[1] != self.dim or not y.is_floating_point():
-            raise ModelError(f"trajectory {trajectory}: Gaussian observations must be a (T, "
-                             f"{self.dim}) float array, got shape {tuple(y.shape)}")
-        partial = torch.isnan(y).any(-1) & ~torch.isnan(y).all(-1)
-        bad = partial | torch.isinf(y).any(-1)
-        if bad.any():
-            t = int(bad.nonzero()[0, 0])
-            raise ModelError(f"trajectory {trajectory}, time step {t}: observation "
-                             f"{y[t].tolist()} is infinite or partly NaN (a missing observation "
-                             f"is a row of NaN)")
-
     def describe(self) -> dict:
         return {"kind": "gaussian", "sigma": self.sigma}
 
+    @classmethod
+    def from_description(cls, description: dict, env: Environment) -> GaussianObservation:
+        return cls(env, _need(description, "sigma"))
+
+
+def _need(description: dict, key: str):
+    """``description[key]``, or a ModelError naming the kind and the missing key."""
+    if key not in description:
+        raise ModelError(f"{description.get('kind')!r} observation description lacks the "
+                         f"{key!r} key")
+    return description[key]
+
 
 def observation_from_description(description: dict, env: Environment) -> ObservationModel:
-    """Rebuild an observation model from :meth:`ObservationModel.describe` and its environment.
+    """Rebuild an observation model from :meth:`ObservationModel.describe` and its environment:
+    the class registered (``models.registry.register("observation", kind)``) under the
+    description's kind builds it with ``from_description(description, env)``.
 
-    Raises ModelError for a description that is not a dict, lacks a key its kind needs, or
-    holds a bad value (the model's constructor names it).
+    Raises ModelError for a description that is not a dict, names an unregistered kind, lacks
+    a key its kind needs, or holds a bad value (the model's constructor names it).
     """
     if not isinstance(description, dict):
         raise ModelError(f"an observation description must be a dict with a 'kind' key, got "
                          f"{description!r:.80}; use ObservationModel.describe() to make one")
-    kind = description.get("kind")
-
-    def need(key: str):
-        if key not in description:
-            raise ModelError(f"{kind!r} observation description lacks the {key!r} key")
-        return description[key]
-
-    if kind == "tabular":
-        return TabularObservation(need("probs"))
-    if kind == "exact":
-        return ExactObservation(env)
-    if kind == "neighbor_noise":
-        return NeighborNoise(env, need("p_correct"))
-    if kind == "gaussian":
-        return GaussianObservation(env, need("sigma"))
-    raise ModelError(f"unknown observation model kind {kind!r}; expected tabular, exact, "
-                     f"neighbor_noise or gaussian")
+    return build("observation", description, env)

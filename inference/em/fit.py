@@ -161,11 +161,12 @@ def _restarts(fit, model, init, n_restarts, max_iter, soft_iter, polish_, seed, 
             runner.start_model, runner.soft_history = model, []
             positions = torch.arange(policy.numel())
             starts = [(policy, fit.prior.start(policy, model.n_actions), positions)]
-        elif best is not None and restart > 0:
+        elif best is not None and restart > 0 and not _fresh(model, restart):
             starts = runner.kicked(best)
         else:
             w = uniform_table(model) if restart == 0 and init is None else (
-                model.action_table(init) if restart == 0 else _random_table(model, generator))
+                model.action_table(init) if restart == 0 else _restart_table(model, restart,
+                                                                             generator))
             starts = runner.soft_starts(w)
         result = runner.run(starts)
         finals.append(-math.inf if result is None else result.log_posterior)
@@ -177,6 +178,21 @@ def _restarts(fit, model, init, n_restarts, max_iter, soft_iter, polish_, seed, 
             if on_restart is not None:
                 on_restart(_so_far(best, finals, seed, t0), restart + 1)
     return best, finals
+
+
+def _fresh(model: PolicyModel, restart: int) -> bool:
+    """Whether restart ``restart`` starts soft again instead of kicking the best table: the odd
+    restarts of a model with a ``soft_start(seed)`` (several policies, whose local optima differ
+    by label switches that no small kick undoes)."""
+    return restart % 2 == 1 and callable(getattr(model, "soft_start", None))
+
+
+def _restart_table(model: PolicyModel, restart: int, generator: torch.Generator):
+    """The soft table a later restart starts from: the model's ``soft_start(seed=restart)``,
+    else a random one."""
+    if callable(getattr(model, "soft_start", None)):
+        return model.soft_start(seed=restart)
+    return _random_table(model, generator)
 
 
 def _random_table(model: PolicyModel, generator: torch.Generator):
@@ -239,6 +255,8 @@ def em(model: PolicyModel, demos: Demonstrations, prior: Prior | None = None, in
         n_restarts: restart 0 starts from ``init`` (or the uniform soft table); each further
             restart redraws the actions of a random ``KICK`` fraction of the best table so far
             (repaired if the data become impossible) and runs hard EM and polishing from it.
+            A model with ``soft_start(seed)`` (several policies) starts restart 0 soft from
+            ``soft_start(0)`` and each odd restart r afresh from ``soft_start(r)``.
         soft_iter: EM iterations on the relaxed stochastic table before the first hard M-step.
         learn_initial: also re-estimate the model's initial distribution (``model.refit``).
         engine: ``"chain"`` (fast engine) or ``"enum"`` (TraceEnum on ``model.pyro_model``).

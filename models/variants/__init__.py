@@ -1,7 +1,10 @@
 """Variants of the Figure 3.1 network, each a short class on the product-chain mechanism."""
 
+from .actions import ActionEvidence
 from .mixture import MixturePolicy
 from .product import ModeChain
+from .sensors import ActionObservationModel, HeadingSensor, TabularActionObservation
 from .switching import SwitchingPolicy
 
-__all__ = ["MixturePolicy", "ModeChain", "SwitchingPolicy"]
+__all__ = ["ActionEvidence", "ActionObservationModel", "HeadingSensor", "MixturePolicy",
+           "ModeChain", "SwitchingPolicy", "TabularActionObservation"]

@@ -36,10 +36,11 @@ from ..demonstrations import Demonstrations
 from ..environments import environment_from_description
 from ..observations import observation_from_description
 from ..protocol import Statistics
-from ..recognition import PolicyRecognition
+from ..recognition import SPARSE_MIN_STATES, SPARSE_RATIO, PolicyRecognition
 from .programs import ModeProgram, simulation_args
 
-__all__ = ["ModeChain", "parts_from_description", "share_evidence", "soft_start_table"]
+__all__ = ["ModeChain", "add_counts", "parts_from_description", "row_sparse", "share_evidence",
+           "soft_start_table", "state_distribution"]
 
 #: Weight of the random part of the table a model of several policies starts its soft phase
 #: from (symmetric tables are a fixed point of EM: identical policies get identical counts).
@@ -92,7 +93,7 @@ class ModeChain(ModeProgram, ChainModel):
     def _set_modes(self, start, switch) -> None:
         """The mode process: (M,) first-mode probabilities (None: uniform), (M, M) switch."""
         M = self.n_policies
-        self.start = _vector(start, M, "weights" if self.persistent else "start")
+        self.start = state_distribution(start, M, "weights" if self.persistent else "start")
         self.switch = probability_table(switch, "switch", ("mode", "next mode"))
         if self.switch.shape != (M, M):
             raise ModelError(f"switch must be an (M, M) = ({M}, {M}) matrix, got shape "
@@ -112,9 +113,10 @@ class ModeChain(ModeProgram, ChainModel):
     def check(self, demos: Demonstrations) -> None:
         self.base.check(demos)
 
-    def soft_start(self) -> Tensor:
-        """(M, S, A) the asymmetric table EM's soft phase starts from (:func:`soft_start_table`)."""
-        return soft_start_table(self.policy_shape, self.n_actions)
+    def soft_start(self, seed: int = 0) -> Tensor:
+        """(M, S, A) an asymmetric table for EM's soft phase (:func:`soft_start_table`): restart
+        0 starts from seed 0, each odd restart r from seed r."""
+        return soft_start_table(self.policy_shape, self.n_actions, seed)
 
     # ------------------------------------------------------------------ chain potentials
     def chain_evidence(self, demos: Demonstrations) -> Tensor:
@@ -219,6 +221,30 @@ class ModeChain(ModeProgram, ChainModel):
                 "initial": self.base.initial.tolist()}
 
 
+def state_distribution(x, n: int, what: str) -> Tensor:
+    """An (n,) probability vector ``x`` (uniform for None), ModelError naming ``what``."""
+    if x is None:
+        return torch.full((n,), 1.0 / n, dtype=torch.float64)
+    x = probability_table(x, what, ("state",) if what == "initial" else ("mode",))
+    if x.shape != (n,):
+        raise ModelError(f"{what} must be an ({n},) probability vector, got shape "
+                         f"{tuple(x.shape)}")
+    return x
+
+
+def row_sparse(env) -> bool:
+    """Whether chains over ``env``'s states run on its successor table (the rule of
+    :attr:`models.PolicyRecognition.sparse`)."""
+    return env.n_states >= SPARSE_MIN_STATES and env.max_successors * SPARSE_RATIO <= env.n_states
+
+
+def add_counts(a, b):
+    """The sum of two transition-count tables (None, dense, or RowSparse on one pattern)."""
+    if a is None:
+        return b
+    return a.with_values(a.values + b.values) if isinstance(a, pgm.RowSparse) else a + b
+
+
 def parts_from_description(description: dict):
     """(environment, observation model) of a variant's description (ModelError naming a
     missing key)."""
@@ -228,14 +254,3 @@ def parts_from_description(description: dict):
                              f"missing the {key!r} key")
     env = environment_from_description(description["environment"])
     return env, observation_from_description(description["observation"], env)
-
-
-def _vector(x, n: int, what: str) -> Tensor:
-    """An (n,) probability vector (uniform for None)."""
-    if x is None:
-        return torch.full((n,), 1.0 / n, dtype=torch.float64)
-    x = probability_table(x, what, ("mode",))
-    if x.shape != (n,):
-        raise ModelError(f"{what} must be an ({n},) probability vector, got shape "
-                         f"{tuple(x.shape)}")
-    return x

@@ -23,7 +23,7 @@ from pgm.errors import ModelError
 __all__ = ["CATEGORIES", "build", "kinds", "lookup", "register"]
 
 #: What can be registered: one namespace of kinds per category.
-CATEGORIES = ("environment", "observation", "prior", "model")
+CATEGORIES = ("environment", "observation", "prior", "model", "dynamics")
 _REGISTRY: dict[str, dict[str, type]] = {c: {} for c in CATEGORIES}
 
 

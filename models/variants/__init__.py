@@ -5,8 +5,9 @@ from .dynamics import Dynamics, LearnedDynamics, SlipDynamics
 from .mixture import MixturePolicy
 from .product import ModeChain
 from .sensors import ActionObservationModel, HeadingSensor, TabularActionObservation
+from .spec import SPECS, from_spec
 from .switching import SwitchingPolicy
 
 __all__ = ["ActionEvidence", "ActionObservationModel", "Dynamics", "HeadingSensor",
-           "LearnedDynamics", "MixturePolicy", "ModeChain", "SlipDynamics", "SwitchingPolicy",
-           "TabularActionObservation"]
+           "LearnedDynamics", "MixturePolicy", "ModeChain", "SPECS", "SlipDynamics",
+           "SwitchingPolicy", "TabularActionObservation", "from_spec"]

@@ -17,12 +17,15 @@ policy=k, mask=valid)``. :class:`PyroProgram` turns it into a :class:`~models.Po
   for a stochastic table ``Q = departures * log w`` (the soft phase's own update is
   ``w ∝ C``).
 
+Write probabilities with exact zeros as ``logits=p.log()``: ``Categorical(probs=p)`` clamps
+them to ~1e-16, so impossible data would look merely improbable.
+
 It costs a TraceEnum run (about a millisecond per step) per candidate: slow, general, and the
 check of the composed variants' fast engine. Guard rails: a latent site that is not enumerated,
 a program that never calls ``policy.act`` or has no enumerated site, data of probability zero
 (:class:`pgm.ImpossibleData` naming the trajectories) are ModelErrors; a plate of size one
-(pyro-ppl/pyro#3102, which breaks ``compute_marginals``) is handled in :meth:`marginals` by
-running two copies of the trajectory.
+(pyro-ppl/pyro#3102, which breaks the contraction to the plate and ``compute_marginals``) is
+handled by running two copies of the trajectory.
 """
 
 from __future__ import annotations
@@ -167,7 +170,10 @@ class PyroProgram(PolicyModel):
 
     # ------------------------------------------------------------------ exact scores
     def _per_trajectory(self, demos: Demonstrations, table: Tensor) -> Tensor:
-        """(B,) exact ``log p(y_b | table)``: the enumerated factors contracted to the plate."""
+        """(B,) exact ``log p(y_b | table)``: the enumerated factors contracted to the plate
+        (one trajectory runs as two copies: Pyro cannot contract to a plate of size one)."""
+        if len(demos) == 1:
+            return self._per_trajectory(demos[[0, 0]], table)[:1]
         elbo = TraceEnum_ELBO(max_plate_nesting=self.max_plate_nesting)
         with torch.no_grad():
             model_trace, guide_trace = _quiet(
@@ -240,7 +246,7 @@ class PyroProgram(PolicyModel):
             q = departures[..., None] * torch.log(table.clamp(min=1e-300))
         else:
             q = self._exact_q(demos, table.argmax(-1), float(ll.detach()), departures)
-        return Statistics(float(ll), q, counts, {})
+        return Statistics(float(ll.detach()), q, counts, {})
 
     def _exact_q(self, demos, policy: Tensor, ll: float, departures: Tensor) -> Tensor:
         """(*shape, A) gains ``log p(y | one entry changed) - log p(y | policy)`` at the

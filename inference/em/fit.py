@@ -34,7 +34,7 @@ from pgm.errors import ImpossibleData, ModelError
 from . import search
 from .local import polish
 from .result import EMResult
-from .steps import Fit, result_at, soft_scores, uniform_table
+from .steps import Fit, checked_m_step, result_at, soft_scores, uniform_table
 
 __all__ = ["em"]
 
@@ -109,7 +109,8 @@ class _Search:
         self.start_model, self.soft_history = model, history
         positions = (stats.departures.reshape(-1) > search.LEFT).nonzero().squeeze(-1)
         for scores in (soft_scores(w, stats), stats.q):
-            yield (*self.fit.prior.m_step_joint(scores), positions)
+            yield (*checked_m_step(self.fit.prior, scores, None, None, model.n_actions),
+                   positions)
 
     def kicked(self, best: EMResult):
         """Kicks of the best table so far (generator, as :meth:`soft_starts`)."""

@@ -127,11 +127,12 @@ def _worse(new: float, old: float) -> bool:
     return new < old - TIE_RTOL * (1 + abs(old))
 
 
-def checked_m_step(prior, q: Tensor, policy: Tensor, state, n_actions: int):
-    """The prior's (pi, z) M-step of ``q`` from ``(policy, state)``, checked: ModelError naming
-    the prior's class if it fails, returns anything but an integer tensor of the table's shape
-    with actions in range, or lowers its own objective ``sum_s Q[s, pi_s] + log p(pi, z)``."""
-    name, shape = _prior_name(prior), tuple(policy.shape)
+def checked_m_step(prior, q: Tensor, policy: Tensor | None, state, n_actions: int):
+    """The prior's (pi, z) M-step of ``q`` from ``(policy, state)`` (None: a first M-step),
+    checked: ModelError naming the prior's class if it fails, returns anything but an integer
+    tensor of the table's shape with actions in range, or lowers its own objective
+    ``sum_s Q[s, pi_s] + log p(pi, z)`` below the current policy's."""
+    name, shape = _prior_name(prior), tuple(q.shape[:-1])
     try:
         new, new_state = prior.m_step_joint(q, policy, state)
     except (TypeError, RuntimeError, IndexError) as exc:
@@ -151,6 +152,8 @@ def checked_m_step(prior, q: Tensor, policy: Tensor, state, n_actions: int):
     def objective(p, z) -> float:
         return float(q.gather(-1, p[..., None]).sum()) + prior.log_joint(p, z, n_actions)
 
+    if policy is None:
+        return new, new_state
     before, after = objective(policy, state), objective(new, new_state)
     if _worse(after, before):
         raise ModelError(f"{name}.m_step returned a policy that lowers its own objective "

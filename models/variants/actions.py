@@ -130,8 +130,10 @@ class ActionEvidence(ChainModel):
         return (self.initial.log()[:, None] + table.log()).reshape(-1)
 
     def chain_transitions(self, table: Tensor) -> Tensor | pgm.RowSparse:
+        """(H, H) ``log T[a, s, s'] + log pi[s', a']``; row-sparse (K A successors of each
+        (s, a), K the environment's) when H >= 256 and K A <= H / 8."""
         S, A = self.n_states, self.n_actions
-        if not row_sparse(self.env):
+        if not row_sparse(S * A, self.env.max_successors * A):
             return self.chain_transitions_many(table[None])[0]
         index, succ = self.env.successor_table()  # (S, K), (A, S, K)
         cols = index[:, None, :, None] * A + torch.arange(A)  # (S, 1, K, A)

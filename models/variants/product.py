@@ -232,10 +232,10 @@ def state_distribution(x, n: int, what: str) -> Tensor:
     return x
 
 
-def row_sparse(env) -> bool:
-    """Whether chains over ``env``'s states run on its successor table (the rule of
-    :attr:`models.PolicyRecognition.sparse`)."""
-    return env.n_states >= SPARSE_MIN_STATES and env.max_successors * SPARSE_RATIO <= env.n_states
+def row_sparse(n_states: int, n_slots: int) -> bool:
+    """Whether a chain of ``n_states`` states with ``n_slots`` successors per row runs on
+    row-sparse transitions (the rule of :attr:`models.PolicyRecognition.sparse`)."""
+    return n_states >= SPARSE_MIN_STATES and n_slots * SPARSE_RATIO <= n_states
 
 
 def add_counts(a, b):

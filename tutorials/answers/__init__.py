@@ -1,0 +1,1 @@
+"""Reference solutions of the tutorials' exercises (the notebooks check yours against them)."""

@@ -12,22 +12,8 @@ import pytest
 import torch
 
 import inference
-from models import (
-    ActionEvidence,
-    Demonstrations,
-    Environment,
-    GridWorld,
-    HeadingSensor,
-    LearnedDynamics,
-    MixturePolicy,
-    NeighborNoise,
-    PolicyRecognition,
-    PyroProgram,
-    SlipDynamics,
-    SwitchingPolicy,
-    TabularObservation,
-    priors,
-)
+import models
+from models import priors
 from models.priors import for_table
 from pgm import ModelError
 
@@ -42,21 +28,21 @@ def monotone(history):
 
 
 def corridor():
-    env = GridWorld(1, 3, slip=0.1)
-    return env, NeighborNoise(env, 0.8)
+    env = models.GridWorld(1, 3, slip=0.1)
+    return env, models.NeighborNoise(env, 0.8)
 
 
 def tiny(kind: str):
     """(model with fixed parameters, demos) on a 1x3 corridor: 4^6 tables of two policies."""
     env, obs = corridor()
     if kind == "mixture":
-        model = MixturePolicy(env, obs, 2, [0.4, 0.6])
+        model = models.MixturePolicy(env, obs, 2, [0.4, 0.6])
         truth = torch.tensor([[3, 3, 0], [2, 2, 1]])
     elif kind == "switching":
-        model = SwitchingPolicy(env, obs, 2, [[0.8, 0.2], [0.3, 0.7]], start=[0.5, 0.5])
+        model = models.SwitchingPolicy(env, obs, 2, [[0.8, 0.2], [0.3, 0.7]], start=[0.5, 0.5])
         truth = torch.tensor([[3, 3, 0], [2, 2, 1]])
     else:
-        model = ActionEvidence(env, HeadingSensor(env, obs, 0.7))
+        model = models.ActionEvidence(env, models.HeadingSensor(env, obs, 0.7))
         truth = torch.tensor([3, 3, 2])
     return model, model.simulate(truth, 4, 5, seed=1)
 
@@ -85,15 +71,15 @@ def test_map_em_equals_brute_force_on_tiny_problems(kind, name):
 
 
 @pytest.mark.parametrize("make", [
-    lambda env, obs: MixturePolicy(env, obs, 2),
-    lambda env, obs: SwitchingPolicy(env, obs, 2),
-    lambda env, obs: ActionEvidence(env, HeadingSensor(env, obs, 0.7)),
-    lambda env, obs: LearnedDynamics(SlipDynamics(env), obs, theta=[0.3]),
+    lambda env, obs: models.MixturePolicy(env, obs, 2),
+    lambda env, obs: models.SwitchingPolicy(env, obs, 2),
+    lambda env, obs: models.ActionEvidence(env, models.HeadingSensor(env, obs, 0.7)),
+    lambda env, obs: models.LearnedDynamics(models.SlipDynamics(env), obs, theta=[0.3]),
 ], ids=["mixture", "switching", "action_evidence", "learned_dynamics"])
 @pytest.mark.parametrize("learn_initial", [False, True])
 def test_em_objective_never_decreases_while_learning_the_models_parameters(make, learn_initial):
-    env = GridWorld(2, 3, slip=0.1)
-    model = make(env, NeighborNoise(env, 0.8))
+    env = models.GridWorld(2, 3, slip=0.1)
+    model = make(env, models.NeighborNoise(env, 0.8))
     gen = torch.Generator().manual_seed(3)
     truth = torch.randint(0, 4, model.policy_shape, generator=gen)
     demos = model.simulate(truth, 6, 8, seed=2)
@@ -104,12 +90,12 @@ def test_em_objective_never_decreases_while_learning_the_models_parameters(make,
 
 
 def test_em_learns_mixture_weights_and_recovers_the_experts():
-    env = GridWorld(3, 3, slip=0.1)
+    env = models.GridWorld(3, 3, slip=0.1)
     truth = torch.tensor([[3] * 9, [1] * 9])  # right everywhere, down everywhere
-    data_model = MixturePolicy(env, NeighborNoise(env, 0.9), 2, [0.3, 0.7])
+    data_model = models.MixturePolicy(env, models.NeighborNoise(env, 0.9), 2, [0.3, 0.7])
     demos = data_model.simulate(truth, 60, 10, seed=2)
-    fit = inference.em(MixturePolicy(env, NeighborNoise(env, 0.9), 2), demos, n_restarts=4,
-                       seed=0)
+    fit = inference.em(models.MixturePolicy(env, models.NeighborNoise(env, 0.9), 2), demos,
+                       n_restarts=4, seed=0)
     order = [0, 1] if fit.policy[0, 0] == 3 else [1, 0]
     policy, weights = fit.policy[order], fit.model.weights[order]
     # where the expert's move matters (not into a wall), it is recovered
@@ -122,14 +108,15 @@ def test_em_learns_mixture_weights_and_recovers_the_experts():
 
 
 def test_em_recovers_a_switching_policy_and_its_switch_matrix():
-    env = GridWorld(3, 3, slip=0.1)
+    env = models.GridWorld(3, 3, slip=0.1)
     truth = torch.tensor([[3] * 9, [1] * 9])
-    data_model = SwitchingPolicy(env, NeighborNoise(env, 0.9), 2, [[0.9, 0.1], [0.1, 0.9]])
+    data_model = models.SwitchingPolicy(env, models.NeighborNoise(env, 0.9), 2,
+                                        [[0.9, 0.1], [0.1, 0.9]])
     demos = data_model.simulate(truth, 40, 15, seed=3)
     # label switches at a few states are local optima: the odd restarts start afresh (on
     # seed 2, 8 restarts stop 0.8 nats short of the generating tables)
-    fit = inference.em(SwitchingPolicy(env, NeighborNoise(env, 0.9), 2), demos, n_restarts=4,
-                       seed=0)
+    fit = inference.em(models.SwitchingPolicy(env, models.NeighborNoise(env, 0.9), 2), demos,
+                       n_restarts=4, seed=0)
     order = [0, 1] if fit.policy[0, 0] == 3 else [1, 0]
     policy = fit.policy[order]
     for k, blocked in ((0, [2, 5, 8]), (1, [6, 7, 8])):
@@ -141,12 +128,13 @@ def test_em_recovers_a_switching_policy_and_its_switch_matrix():
 
 
 def test_em_recovers_a_policy_from_a_heading_sensor_and_known_actions():
-    env = GridWorld(3, 3, slip=0.2)
-    model = ActionEvidence(env, HeadingSensor(env, NeighborNoise(env, 0.6), 0.8))
+    env = models.GridWorld(3, 3, slip=0.2)
+    sensor = models.HeadingSensor(env, models.NeighborNoise(env, 0.6), 0.8)
+    model = models.ActionEvidence(env, sensor)
     truth = torch.tensor([3, 3, 1, 3, 3, 1, 0, 3, 0])
     demos = model.simulate(truth, 20, 10, seed=0)
     actions = [torch.where(torch.arange(len(a)) % 3 == 0, a, -1) for a in demos.actions]
-    partial = Demonstrations(demos.observations, actions=actions)
+    partial = models.Demonstrations(demos.observations, actions=actions)
     fit = inference.em(model, partial, seed=0)
     visited = torch.unique(torch.cat(demos.states[:]))
     assert torch.equal(fit.policy[visited], truth[visited])
@@ -165,10 +153,10 @@ def test_dirichlet_map_em_on_a_mixture_is_a_fixed_point_of_its_m_step():
 
 
 # ----------------------------------------------------------------------------- user programs
-ENV = Environment(torch.tensor([[[0.2, 0.8, 0.0], [0.0, 0.2, 0.8], [0.8, 0.0, 0.2]],
+ENV = models.Environment(torch.tensor([[[0.2, 0.8, 0.0], [0.0, 0.2, 0.8], [0.8, 0.0, 0.2]],
                                 [[0.2, 0.0, 0.8], [0.8, 0.2, 0.0], [0.0, 0.8, 0.2]]],
                                dtype=F64))
-OBS = TabularObservation([[0.8, 0.1, 0.1], [0.1, 0.8, 0.1], [0.1, 0.1, 0.8]])
+OBS = models.TabularObservation([[0.8, 0.1, 0.1], [0.1, 0.8, 0.1], [0.1, 0.1, 0.8]])
 SWITCH = torch.tensor([[0.85, 0.15], [0.25, 0.75]], dtype=F64)
 ENUM = {"enumerate": "parallel"}
 
@@ -199,11 +187,11 @@ def switching_program(demos, policy):
 
 @pytest.mark.parametrize("prior", [None, priors.Categorical([0.3, 0.7])], ids=["ml", "map"])
 def test_a_user_program_and_the_variant_it_mirrors_give_the_same_fit(prior):
-    variant = SwitchingPolicy(ENV, OBS, 2, SWITCH, start=[0.5, 0.5])
-    program = PyroProgram(switching_program, 3, 2, n_policies=2)
+    variant = models.SwitchingPolicy(ENV, OBS, 2, SWITCH, start=[0.5, 0.5])
+    program = models.PyroProgram(switching_program, 3, 2, n_policies=2)
     truth = torch.tensor([[0, 0, 1], [1, 1, 0]])
     sim = variant.simulate(truth, 4, 5, seed=3)
-    demos = Demonstrations([y[:n] for y, n in zip(sim.observations, [5, 3, 5, 4],
+    demos = models.Demonstrations([y[:n] for y, n in zip(sim.observations, [5, 3, 5, 4],
                                                   strict=True)])
     a = inference.em(variant, demos, prior, seed=0)
     b = inference.em(program, demos, prior, seed=0, soft_iter=10)
@@ -236,7 +224,8 @@ class _Worse(priors.Uniform):
 @pytest.mark.parametrize("kind", ["single", "mixture"])
 def test_bad_m_steps_are_named(prior, pattern, kind):
     env, obs = corridor()
-    model = PolicyRecognition(env, obs) if kind == "single" else MixturePolicy(env, obs, 2)
+    model = models.PolicyRecognition(env, obs) if kind == "single" else \
+        models.MixturePolicy(env, obs, 2)
     truth = torch.tensor([3, 3, 0]) if kind == "single" else torch.tensor([[3, 3, 0],
                                                                             [2, 2, 1]])
     demos = model.simulate(truth, 3, 6, seed=0)

@@ -39,8 +39,9 @@ pytestmark = pytest.mark.usefixtures("torch_single_thread")
 
 RTOL = 1e-9
 F64 = torch.float64
-T = torch.tensor([[[0.7, 0.3, 0.0], [0.0, 0.6, 0.4], [0.5, 0.0, 0.5]],
-                  [[0.2, 0.0, 0.8], [0.9, 0.1, 0.0], [0.0, 0.3, 0.7]]], dtype=F64)
+# 3 states, 2 actions with structural zeros; state 2 never starts
+T = torch.tensor([[[0.6, 0.4, 0.0], [0.0, 0.5, 0.5], [0.3, 0.0, 0.7]],
+                  [[0.1, 0.0, 0.9], [0.8, 0.2, 0.0], [0.0, 0.4, 0.6]]], dtype=F64)
 ENV = Environment(T)
 INITIAL = torch.tensor([0.5, 0.5, 0.0], dtype=F64)
 # p(y | s, a): symbol 2 never follows action 0 in state 0

@@ -16,6 +16,12 @@ class gives the protocol of :class:`~models.protocol.PolicyModel`: exact log-lik
 (:func:`pgm.log_likelihood`), batched scores of candidate tables, and the E-step
 (:func:`pgm.expected_counts`, on sparse evidence when the model has it, else on trajectory
 chunks whose dense arrays fit :data:`MEMORY_BUDGET`).
+
+A model that also declares ``pyro_model(demos, policy, initial_tilt=, transition_tilt=)`` (its
+network as a Pyro program, with optional log potentials on the hidden chain's first state (H,)
+and transitions (H, H)) gets the TraceEnum E-step (``statistics(engine="enum")``: the counts
+are gradients of the exact log-likelihood with respect to zero tilts) and
+:meth:`~ChainModel.check_consistency`, which compares the two engines trajectory by trajectory.
 """
 
 from __future__ import annotations

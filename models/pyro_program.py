@@ -35,12 +35,10 @@ from collections.abc import Callable
 
 import pyro
 import pyro.distributions as dist
-import pyro.poutine as poutine
 import torch
 from pyro.infer import TraceEnum_ELBO
 from pyro.infer.traceenum_elbo import _compute_model_factors
 from pyro.ops.contract import contract_to_tensor
-from pyro.poutine.util import site_is_subsample
 from torch import Tensor
 
 import pgm
@@ -95,6 +93,7 @@ def _quiet(fn: Callable, *args):
     """``fn(*args)`` with Pyro's guide warnings silenced and its errors as ModelError."""
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*Found vars in model but not guide.*")
+        warnings.filterwarnings("ignore", message=".*found no sample sites configured.*")
         try:
             return fn(*args)
         except ModelError:
@@ -147,19 +146,12 @@ class PyroProgram(PolicyModel):
 
     def validate(self, demos: Demonstrations, table: Tensor) -> None:
         """ModelError naming the site or program whose declaration EM cannot use: a latent
-        site that is not enumerated, no call of ``policy.act``, no enumerated site."""
+        site that is not enumerated, no enumerated site, no call of ``policy.act``."""
         policy = PolicyTable(table)
-        trace = _quiet(poutine.trace(self._fn).get_trace, demos, policy)
-        latent = {name: site for name, site in trace.nodes.items()
-                  if site["type"] == "sample" and not site["is_observed"]
-                  and not site_is_subsample(site)}
-        for name, site in latent.items():
-            if site["infer"].get("enumerate") != "parallel":
-                raise ModelError(f"site {name!r} of the program {self.name} is latent but not "
-                                 f"enumerated: declare it with infer={{'enumerate': "
-                                 f"'parallel'}} (the exact E-step sums every latent variable "
-                                 f"out), or observe it with obs=")
-        if not latent:
+        trace, _ = self._traces(demos if len(demos) > 1 else demos[[0, 0]], policy)
+        pgm.enum.check_enumerated(trace)
+        if not any(site["type"] == "sample" and site["infer"].get("_enumerate_dim") is not None
+                   for site in trace.nodes.values()):
             raise ModelError(f"the program {self.name} declares no enumerated site, so there "
                              f"is nothing to infer; draw the states with infer={{'enumerate': "
                              f"'parallel'}} and the actions with policy.act")
@@ -168,17 +160,19 @@ class PyroProgram(PolicyModel):
                              f"policy.act(name, state, ...): EM cannot see where the policy "
                              f"enters")
 
+    def _traces(self, demos: Demonstrations, policy: PolicyTable):
+        """(model trace, guide trace) of one enumerated run of the program."""
+        elbo = TraceEnum_ELBO(max_plate_nesting=self.max_plate_nesting)
+        return _quiet(lambda: next(elbo._get_traces(self._fn, _empty_guide, (demos, policy), {})))
+
     # ------------------------------------------------------------------ exact scores
     def _per_trajectory(self, demos: Demonstrations, table: Tensor) -> Tensor:
         """(B,) exact ``log p(y_b | table)``: the enumerated factors contracted to the plate
         (one trajectory runs as two copies: Pyro cannot contract to a plate of size one)."""
         if len(demos) == 1:
             return self._per_trajectory(demos[[0, 0]], table)[:1]
-        elbo = TraceEnum_ELBO(max_plate_nesting=self.max_plate_nesting)
         with torch.no_grad():
-            model_trace, guide_trace = _quiet(
-                lambda: next(elbo._get_traces(self._fn, _empty_guide,
-                                              (demos, PolicyTable(table)), {})))
+            model_trace, guide_trace = self._traces(demos, PolicyTable(table))
             costs, factors, _, sum_dims, _ = _compute_model_factors(model_trace, guide_trace)
             symbol = model_trace.plate_to_symbol.get(self.plate)
             target = frozenset() if symbol is None else frozenset({symbol})

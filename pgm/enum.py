@@ -26,11 +26,13 @@ import pyro.poutine as poutine
 import torch
 from pyro.infer import TraceEnum_ELBO, infer_discrete
 from pyro.infer.traceenum_elbo import _compute_dice_elbo
+from pyro.poutine.util import site_is_subsample
 from torch import Tensor
 
 from .errors import ModelError
 
-__all__ = ["log_likelihood", "marginals", "map_states", "sample_states", "stack_sites"]
+__all__ = ["check_enumerated", "log_likelihood", "marginals", "map_states", "sample_states",
+           "stack_sites"]
 
 
 def _empty_guide(*args, **kwargs) -> None:
@@ -61,6 +63,18 @@ def _enumerated_names(trace) -> list[str]:
             and site["infer"].get("enumerate") == "parallel"]
 
 
+def check_enumerated(trace) -> None:
+    """ModelError naming the first latent site of an enumerated model ``trace`` that is not
+    enumerated: TraceEnum would sample it, and the "exact" ELBO would be a one-sample
+    estimate instead of ``log p(y)``."""
+    for name, site in trace.nodes.items():
+        if site["type"] == "sample" and not site["is_observed"] \
+                and not site_is_subsample(site) and site["infer"].get("_enumerate_dim") is None:
+            raise ModelError(f"site {name!r} is latent but not enumerated: declare it with "
+                             f"infer={{'enumerate': 'parallel'}} (or observe it with obs=); "
+                             f"TraceEnum would sample it and not sum it out")
+
+
 def _plate_nesting(model_fn: Callable, args, kwargs) -> int:
     """Deepest plate nesting of the model, read off one prior trace."""
     trace = _run(poutine.trace(model_fn).get_trace, *args, **kwargs)
@@ -81,6 +95,7 @@ def log_likelihood(model_fn: Callable, *args, max_plate_nesting: int | None = No
         # TraceEnum_ELBO.loss rounds to a Python float and differentiable_loss refuses inputs
         # without gradients; the dice ELBO of one trace is the exact log-likelihood either way.
         model_trace, guide_trace = next(elbo._get_traces(model_fn, _empty_guide, args, kwargs))
+        check_enumerated(model_trace)
         return torch.as_tensor(_compute_dice_elbo(model_trace, guide_trace))
 
     return _run(exact, *args, **kwargs)

@@ -257,3 +257,16 @@ def test_check_consistency_compares_the_engines_and_catches_a_disagreement():
     with pytest.raises(ModelError, match="disagree on trajectory 0"):
         off.check_consistency(data)
     assert math.isfinite(MIXTURE.check_consistency(demos(), TRUTH))
+
+
+def test_the_enumeration_engine_refuses_a_latent_site_it_would_sample():
+    """Before: pgm.enum.log_likelihood returned log p(s, y) of one random draw of s, with a
+    Pyro warning only."""
+    import pgm
+
+    def sampled(y):
+        s = pyro.sample("s", dist.Categorical(torch.tensor([0.5, 0.5], dtype=F64)))
+        pyro.sample("y", dist.Categorical(logits=E[:2, :2].log()[s]), obs=y)
+
+    with pytest.raises(ModelError, match="site 's' is latent but not enumerated"):
+        pgm.enum.log_likelihood(sampled, torch.tensor(1))

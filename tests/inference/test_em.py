@@ -353,15 +353,16 @@ def test_tolerance_and_max_iter():
     model, demos, policy = positive_problem(11, 4, 3, 3, 5, 8)
     start = (policy + 1) % 3
     result = em(model, demos, init=start, max_iter=1, polish=False, search="local")
-    assert result.n_iter == 1 and len(result.history) == 1 and not result.converged
-    full = em(model, demos, init=start, polish=False, search="local")
-    assert full.n_iter >= 3  # hard EM climbs for a few iterations from this start
-    gains = [b - a for a, b in zip(full.history, full.history[1:], strict=False)]
-    # a tolerance above the second gain stops the climb right after it
-    tol = (gains[0] + gains[1]) / 2 if gains[1] < gains[0] else gains[1] * 1.5
-    coarse = em(model, demos, init=start, polish=False, search="local", tol=tol)
-    assert coarse.converged and coarse.n_iter < full.n_iter
-    assert coarse.history == full.history[:coarse.n_iter]
+    assert result.n_iter == 1 and len(result.history) == 1
+    # tol: the soft phase stops at the first gain below it
+    full = em(model, demos, polish=False, search="local", soft_iter=50, tol=0.0)
+    gains = [b - a for a, b in zip(full.soft_history, full.soft_history[1:], strict=False)]
+    assert len(gains) >= 4 and gains[0] > gains[3] > 0
+    tol = gains[3] * (1 + 1e-6)
+    stop = next(i for i, g in enumerate(gains) if g < tol) + 2  # entries kept
+    coarse = em(model, demos, polish=False, search="local", soft_iter=50, tol=tol)
+    assert len(coarse.soft_history) == stop < len(full.soft_history)
+    assert coarse.soft_history == full.soft_history[:stop]
 
 
 # ------------------------------------------------------------------------------- bad arguments

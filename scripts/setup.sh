@@ -1,18 +1,19 @@
 #!/usr/bin/env bash
-# Set up a virtual environment with the project and its dev extras.
+# Set up a virtual environment with the project and what its tests need (dev and docs extras).
 #
 #   VENV         where to create it                     (default: .venv)
 #   PYTHON       the interpreter to build it from       (default: python3)
 #   TORCH_SPEC   the torch requirement installed first  (default: torch==2.13.0, the CPU wheel
 #                on the project's machines; elsewhere e.g. TORCH_SPEC=torch and
 #                TORCH_PIP_ARGS="--index-url <your CPU or CUDA wheel index>")
-#   EXTRAS       the optional dependency groups         (default: dev)
+#   EXTRAS       the optional dependency groups         (default: dev,docs: the tests, the
+#                tutorials and the documentation site; the package itself needs none)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
 PYTHON=${PYTHON:-python3}
 TORCH_SPEC=${TORCH_SPEC:-torch==2.13.0}
-EXTRAS=${EXTRAS:-dev}
+EXTRAS=${EXTRAS:-dev,docs}
 if [ ! -x "$VENV/bin/python" ]; then
     "$PYTHON" -m venv "$VENV"
 fi

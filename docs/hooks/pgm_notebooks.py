@@ -1,9 +1,9 @@
 """The tutorials, executed once: where their executed copies live and how they are made.
 
 The test run (``tests/docs/test_tutorials.py``) executes each ``tutorials/*.ipynb`` with
-:func:`execute` and writes the executed copy to :func:`executed_dir` (``build/tutorials/``); the site
-(``docs/hooks/pgm_site.py``) renders that copy, so the notebooks run once and the site shows
-their real outputs. A copy records the SHA-256 of the notebook it was executed from
+:func:`execute` and writes the executed copy to :func:`executed_dir` (``build/tutorials/``);
+the site (``docs/hooks/pgm_site.py``) renders that copy, so the notebooks run once and the
+site shows their real outputs. A copy records the SHA-256 of the notebook it was executed from
 (:func:`is_fresh`), so an edited notebook is never shown with stale outputs.
 """
 

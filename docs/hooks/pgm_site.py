@@ -27,11 +27,10 @@ import posixpath
 import re
 from pathlib import Path
 
+import pgm_notebooks
 from mkdocs.exceptions import PluginError
 from mkdocs.plugins import event_priority
 from mkdocs.structure.files import File, Files
-
-import pgm_notebooks
 
 log = logging.getLogger("mkdocs.hooks.pgm_site")
 ROOT = pgm_notebooks.ROOT
@@ -98,7 +97,8 @@ def titles(paths: list[Path]) -> list[str | None]:
         if text and path.suffix == ".ipynb":
             text = f"{path.name.split('_', 1)[0]} · {_TUTORIAL.sub('', text)}"
         out.append(text)
-    return [f"{t} ({p.stem})" if t and out.count(t) > 1 else t for t, p in zip(out, paths)]
+    return [f"{t} ({p.stem})" if t and out.count(t) > 1 else t
+            for t, p in zip(out, paths, strict=True)]
 
 
 def public_names(package: str) -> list[str]:
@@ -152,7 +152,7 @@ def _expand(nav, added: dict[str, Path], listed: set[str]):
     for item in nav:
         if isinstance(item, str) and "*" in item:
             uris = [uri for uri in fnmatch.filter(added, item) if uri not in listed]
-            for uri, name in zip(uris, titles([added[u] for u in uris])):
+            for uri, name in zip(uris, titles([added[u] for u in uris]), strict=True):
                 out.append({name: uri} if name else uri)
         else:
             out.append(_expand(item, added, listed))

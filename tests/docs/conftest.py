@@ -4,14 +4,12 @@
 kernel, writing its executed copy to ``build/tutorials/``) and remembers the outcome, so the
 per-notebook tests and the site build share one execution. ``built_site`` builds the site
 strictly into a temporary folder from those executed copies (the build itself executes
-nothing). A tool the tests need (mkdocs, nbclient, Chromium) that is missing skips them with
-the reason, except under CI (``CI`` set), where it fails them.
+nothing).
 """
 
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -20,30 +18,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "docs" / "hooks"))  # pgm_notebooks: shared with the site's hook
-
-import pgm_notebooks  # noqa: E402
+from sitetools import ROOT, require_module
+from sitetools import notebooks as pgm_notebooks
 
 #: Seconds the site build may take.
 BUILD_TIMEOUT = 600
-
-
-def require(condition: bool, reason: str) -> None:
-    """Skip the test (fail it under CI) unless ``condition``."""
-    if not condition:
-        if os.environ.get("CI"):
-            pytest.fail(f"{reason} (CI must install it: .ci/run)", pytrace=False)
-        pytest.skip(reason)
-
-
-def require_module(name: str, extra: str) -> None:
-    """:func:`require` that module ``name`` imports."""
-    try:
-        __import__(name)
-    except ImportError:
-        require(False, f"{name} is not installed (pip install -e '.[{extra}]')")
 
 
 @pytest.fixture(scope="session")
@@ -92,7 +71,3 @@ def built_site(notebook_runs, tmp_path_factory) -> Site:
                           timeout=BUILD_TIMEOUT)
     return Site(path, done.returncode, done.stdout + done.stderr, time.monotonic() - start)
 
-
-def chromium() -> str | None:
-    """The Chromium executable (Debian's ``chromium``), or None."""
-    return shutil.which("chromium") or shutil.which("chromium-browser")

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import json
 
-import pgm_notebooks
 import pytest
+from sitetools import notebooks as pgm_notebooks
 
 SOURCES = pgm_notebooks.sources()
 IDS = [source.stem for source in SOURCES]

@@ -14,6 +14,7 @@ import json
 import os
 import re
 import time
+import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -113,6 +114,17 @@ def execute(source: Path, limit: float | None = None) -> Outcome:
     nbformat.write(nb, partial)
     os.replace(partial, copy)
     return Outcome(source, copy, seconds, error)
+
+
+def run(source: Path, limit: float | None = None) -> Outcome:
+    """:func:`execute`, with any other error (a kernel that does not start, a file that is not a
+    notebook) returned as the outcome's error instead of raised."""
+    start = time.monotonic()
+    try:
+        return execute(source, limit)
+    except Exception:
+        return Outcome(source, executed_copy(source), time.monotonic() - start,
+                       f"{source} could not be executed:\n{traceback.format_exc()}")
 
 
 def _failure(source: Path, nb, index: int | None, exc: Exception, limit: float) -> str:

@@ -194,6 +194,16 @@ def on_files(files: Files, config) -> Files:
     return files
 
 
+def on_page_content(html: str, page, config, files) -> str:
+    """A notebook's page starts with a link to download it (the executed copy, beside it)."""
+    if page.file.src_uri.endswith(".ipynb"):
+        name = posixpath.basename(page.file.src_uri)
+        html = (f'<p class="pgm-download"><a href="{name}" download>Download this notebook'
+                f"</a> (with its outputs; the repository keeps it without them, in "
+                f"<code>tutorials/</code>).</p>\n{html}")
+    return html
+
+
 def _add_mathjax(files: Files, config) -> None:
     """MathJax's files under :data:`MATHJAX` (a warning, failing a strict build, without it)."""
     try:

@@ -1,19 +1,21 @@
 """Fixtures of the documentation tests: each tutorial executed once, the site built once.
 
 ``notebook_runs(source)`` executes a tutorial the first time it is asked for (in a fresh
-kernel, writing its executed copy to ``build/tutorials/``) and remembers the outcome, so the
-per-notebook tests and the site build share one execution. ``built_site`` builds the site
+kernel, writing its executed copy to ``build/tutorials/``; the notebooks the session needs run
+two at a time) and remembers the outcome, so the per-notebook tests and the site build share
+one execution. ``built_site`` builds the site
 strictly into a temporary folder from those executed copies (the build itself executes
 nothing).
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import subprocess
 import sys
 import time
-import traceback
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,27 +25,38 @@ from sitetools import notebooks as pgm_notebooks
 
 #: Seconds the site build may take.
 BUILD_TIMEOUT = 600
+#: Notebooks executed at once (``$PGM_NOTEBOOK_WORKERS``; default: up to 2, one per core).
+WORKERS = int(os.environ.get("PGM_NOTEBOOK_WORKERS") or min(2, os.cpu_count() or 1))
+
+
+def _wanted(items) -> list[Path]:
+    """The notebooks the selected tests need: every one if the site is built, else those of
+    the selected tutorial tests."""
+    if any("built_site" in item.fixturenames for item in items):
+        return pgm_notebooks.sources()
+    specs = [getattr(item, "callspec", None) for item in items
+             if "notebook_runs" in item.fixturenames]
+    return list(dict.fromkeys(spec.params["source"] for spec in specs
+                              if spec is not None and "source" in spec.params))
 
 
 @pytest.fixture(scope="session")
-def notebook_runs():
-    """``run(source) -> pgm_notebooks.Outcome``: each notebook executed at most once."""
-    done: dict[Path, pgm_notebooks.Outcome] = {}
+def notebook_runs(request):
+    """``run(source) -> pgm_notebooks.Outcome``: each notebook executed at most once. The first
+    call starts every notebook the selected tests need, :data:`WORKERS` at a time (each in
+    its own kernel, numbered order), and waits for the one asked for."""
+    futures: dict[Path, Future] = {}
+    pool = ProcessPoolExecutor(WORKERS, mp_context=multiprocessing.get_context("spawn"))
 
     def run(source: Path) -> pgm_notebooks.Outcome:
         require_module("nbclient", "docs")
-        if source not in done:
-            start = time.monotonic()
-            try:
-                done[source] = pgm_notebooks.execute(source)
-            except Exception:  # the kernel did not start, the file is not a notebook, ...
-                done[source] = pgm_notebooks.Outcome(
-                    source, pgm_notebooks.executed_copy(source), time.monotonic() - start,
-                    f"{source.relative_to(ROOT)} could not be executed:\n"
-                    f"{traceback.format_exc()}")
-        return done[source]
+        for path in [*_wanted(request.session.items), source]:
+            if path not in futures:
+                futures[path] = pool.submit(pgm_notebooks.run, path)
+        return futures[source].result()
 
-    return run
+    yield run
+    pool.shutdown(cancel_futures=True)
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,7 @@ def test_every_tutorial_is_shown_with_its_outputs(site):
         assert outputs, f"{source.name}: the executed copy has no outputs"
         assert shown == len(outputs), f"{source.name}: {shown} of {len(outputs)} outputs shown"
         assert (site / "tutorials" / source.name).is_file()  # the download link's notebook
+        assert f'href="{source.name}" download' in html
 
 
 def test_navigation_lists_the_tutorials_in_order(site):

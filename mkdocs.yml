@@ -15,6 +15,14 @@ exclude_docs: |
 
 hooks:
   - docs/hooks/pgm_site.py
+watch:  # `mkdocs serve` rebuilds when the added pages or the documented code change
+  - tutorials
+  - experiments
+  - BENCHMARKS.md
+  - TESTING.md
+  - pgm
+  - models
+  - inference
 
 theme:
   name: material

@@ -10,6 +10,8 @@
 * Relative links in an added Markdown file are rewritten for its place in the site: to the
   page or image they point at, or, for a repository file that is not part of the site, to its
   path as code.
+* MathJax is served from the site (the mathematics renders offline), and a notebook's page
+  links its executed copy for download.
 
 Set ``PGM_DOCS_REQUIRE_OUTPUTS=1`` to fail the build when a notebook has no executed copy made
 from its current content (the test run does); otherwise such a notebook is shown without
@@ -126,7 +128,7 @@ def on_config(config):
     """Expand every navigation entry that holds a ``*``; load MathJax on every page."""
     if config.nav:
         added = pages()
-        config.nav = _expand(config.nav, added, _listed(config.nav))
+        config.nav = expand_nav(config.nav, added, _listed(config.nav))
     config.extra_javascript.append(
         f"{MATHJAX}/MathJax.js?config=TeX-AMS-MML_HTMLorMML-full,local/pgm")
     return config
@@ -143,9 +145,11 @@ def _listed(nav) -> set[str]:
     return set()
 
 
-def _expand(nav, added: dict[str, Path], listed: set[str]):
+def expand_nav(nav, added: dict[str, Path], listed: set[str]):
+    """``nav`` with each entry holding a ``*`` replaced by the pages of ``added`` (site path
+    -> file) it matches that ``listed`` (the paths named elsewhere) does not hold, titled."""
     if isinstance(nav, dict):
-        return {k: _expand(v, added, listed) for k, v in nav.items()}
+        return {k: expand_nav(v, added, listed) for k, v in nav.items()}
     if not isinstance(nav, list):
         return nav
     out = []
@@ -155,7 +159,7 @@ def _expand(nav, added: dict[str, Path], listed: set[str]):
             for uri, name in zip(uris, titles([added[u] for u in uris]), strict=True):
                 out.append({name: uri} if name else uri)
         else:
-            out.append(_expand(item, added, listed))
+            out.append(expand_nav(item, added, listed))
     return out
 
 
@@ -175,7 +179,7 @@ def on_files(files: Files, config) -> Files:
                 stale.append(path.name)
             files.append(File(uri, str(base), config.site_dir, config.use_directory_urls))
         else:
-            text, images = _rewrite(path.read_text(encoding="utf-8"), path, uri, by_source)
+            text, images = rewrite_links(path.read_text(encoding="utf-8"), path, uri, by_source)
             files.append(File.generated(config, uri, content=text))
             for image_uri, image in images.items():
                 if files.get_file_from_path(image_uri) is None:
@@ -222,7 +226,7 @@ def _add_mathjax(files: Files, config) -> None:
                                 content=MATHJAX_CONFIG))
 
 
-def _rewrite(text: str, path: Path, uri: str, by_source: dict[Path, str]):
+def rewrite_links(text: str, path: Path, uri: str, by_source: dict[Path, str]):
     """``text`` (the Markdown of ``path``, shown at ``uri``) with its relative links pointing
     into the site, and the images it shows (site path -> repository file)."""
     images = {}

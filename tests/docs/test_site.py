@@ -105,10 +105,11 @@ def test_index_renders_in_chromium(site):
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     pixels = imread(shot)[..., :3]  # (H, W, 3) floats in [0, 1]
     assert pixels.shape == (HEIGHT, WIDTH, 3)
-    colours = np.unique((pixels * 255).round().astype(int).reshape(-1, 3), axis=0)
+    colours, counts = np.unique((pixels * 255).round().astype(int).reshape(-1, 3), axis=0,
+                                return_counts=True)
     assert len(colours) > 50, f"the screenshot has {len(colours)} colours: blank?"
-    background = (pixels == pixels[HEIGHT - 1, WIDTH // 2]).all(-1).mean()
-    assert background < 0.97, f"{background:.1%} of the screenshot is its background colour"
+    background = counts.max() / counts.sum()  # the commonest colour: the page's background
+    assert background < 0.95, f"{background:.1%} of the screenshot is one colour: blank?"
     header = pixels[:40, WIDTH // 2]  # the theme's header bar is drawn (indigo, not white)
     assert (header.mean(-1) < 0.6).all(), "the page's header bar is missing"
 

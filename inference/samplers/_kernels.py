@@ -1,0 +1,307 @@
+"""Compiled (numba) loops of the samplers, on the *support form* of a chain (:mod:`.support`).
+
+The support form keeps, for each step ``(b, t)``, only the states the observation allows:
+``sup[b, t, w]`` (-1 past the last one) with scaled evidence ``ev[b, t, w] = p(y_bt | s) /
+max_s p(y_bt | s)``; transitions come from the environment's successor table ``idx`` (S, K)
+and ``succ[a, s, k] = p(idx[s, k] | s, a)``. A step of the forward recursion costs O(W K),
+with a dense (S,) scratch vector that is zero between calls.
+
+Messages (float64): ``alpha[b, t]`` the normalised filter p(s_t | y_1..t), ``logc[b, t]`` its log
+normaliser (so ``log p(y_b) = sum_t logc[b, t] + shift[b]``), ``beta[b, t]`` the backward
+message p(y_t+1.. | s_t) normalised on its own (only ratios at one time step are used, so its
+scale never enters a likelihood).
+
+Randomness comes in as uniforms drawn by the caller (reproducible generators); every draw is
+an inverse-CDF draw from exact (unnormalised) weights.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_jit = njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def _draw(weights, n, u):
+    """Index drawn from the first ``n`` non-negative ``weights`` by the uniform ``u``."""
+    total = 0.0
+    for i in range(n):
+        total += weights[i]
+    target = u * total
+    acc = 0.0
+    for i in range(n):
+        acc += weights[i]
+        if target < acc:
+            return i
+    for i in range(n - 1, -1, -1):  # u * total rounded up to the total: the last positive one
+        if weights[i] > 0:
+            return i
+    return n - 1
+
+
+@_jit
+def _prob(rows, idx, i, j):
+    """P[i, j] from a row table ``rows`` (S, K) on the successor table (slots summed)."""
+    p = 0.0
+    for k in range(idx.shape[1]):
+        if idx[i, k] == j:
+            p += rows[i, k]
+    return p
+
+
+@_jit
+def _step(v, out, b, u, sup, ev, idx, succ, pol, s_over, a_over, scratch):
+    """out = normalised (v P) * e at step u + 1 of trajectory b under the deterministic
+    ``pol`` with ``pol[s_over] = a_over``; returns log of the normaliser (-inf if zero)."""
+    W, K = sup.shape[2], idx.shape[1]
+    for w in range(W):
+        i = sup[b, u, w]
+        if i < 0:
+            break
+        x = v[w]
+        if x == 0.0:
+            continue
+        a = a_over if i == s_over else pol[i]
+        for k in range(K):
+            scratch[idx[i, k]] += x * succ[a, i, k]
+    total = 0.0
+    for w in range(W):
+        j = sup[b, u + 1, w]
+        if j < 0:
+            out[w] = 0.0
+            continue
+        out[w] = scratch[j] * ev[b, u + 1, w]
+        total += out[w]
+    for w in range(W):
+        i = sup[b, u, w]
+        if i < 0:
+            break
+        for k in range(K):
+            scratch[idx[i, k]] = 0.0
+    if total <= 0.0:
+        return -math.inf
+    for w in range(W):
+        out[w] /= total
+    return math.log(total)
+
+
+@_jit
+def forward(b, start, sup, ev, lengths, idx, succ, pol, init, alpha, logc, scratch):
+    """Refill alpha[b, t], logc[b, t] for t > start (t >= 0 when start < 0). False if the
+    trajectory is impossible under ``pol``."""
+    W = sup.shape[2]
+    if start < 0:
+        total = 0.0
+        for w in range(W):
+            i = sup[b, 0, w]
+            alpha[b, 0, w] = 0.0 if i < 0 else init[i] * ev[b, 0, w]
+            total += alpha[b, 0, w]
+        if total <= 0.0:
+            return False
+        for w in range(W):
+            alpha[b, 0, w] /= total
+        logc[b, 0] = math.log(total)
+        start = 0
+    for u in range(start, lengths[b] - 1):
+        lc = _step(alpha[b, u], alpha[b, u + 1], b, u, sup, ev, idx, succ, pol, -1, 0, scratch)
+        if lc == -math.inf:
+            return False
+        logc[b, u + 1] = lc
+    return True
+
+
+@_jit
+def backward(b, stop, sup, ev, lengths, idx, succ, pol, beta, scratch):
+    """Refill beta[b, t] for t <= stop (from beta[b, stop + 1]; all t when stop >= L - 1)."""
+    W, K = sup.shape[2], idx.shape[1]
+    L = lengths[b]
+    if stop >= L - 1:
+        for w in range(W):
+            beta[b, L - 1, w] = 1.0 if sup[b, L - 1, w] >= 0 else 0.0
+        stop = L - 2
+    for u in range(stop, -1, -1):
+        for w in range(W):
+            j = sup[b, u + 1, w]
+            if j < 0:
+                break
+            scratch[j] = ev[b, u + 1, w] * beta[b, u + 1, w]
+        total = 0.0
+        for w in range(W):
+            i = sup[b, u, w]
+            if i < 0:
+                beta[b, u, w] = 0.0
+                continue
+            acc = 0.0
+            for k in range(K):
+                acc += succ[pol[i], i, k] * scratch[idx[i, k]]
+            beta[b, u, w] = acc
+            total += acc
+        for w in range(W):
+            j = sup[b, u + 1, w]
+            if j < 0:
+                break
+            scratch[j] = 0.0
+        if total > 0.0:
+            for w in range(W):
+                beta[b, u, w] /= total
+
+
+@_jit
+def _dot(x, y):
+    acc = 0.0
+    for w in range(x.shape[0]):
+        acc += x[w] * y[w]
+    return acc
+
+
+@_jit
+def score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, idx, succ, pol, alpha, logc, beta,
+                scratch, v, tmp, out):
+    """out[a] = log p(y | pol with pol[s] = a) - log p(y | pol), summed over the trajectories
+    whose posterior can visit s (the windows [t_lo, t_hi] of the touch list of s)."""
+    for a in range(A):
+        out[a] = 0.0
+    for n in range(t_ptr[s], t_ptr[s + 1]):
+        b, lo, hi = t_b[n], t_lo[n], t_hi[n]
+        ref = math.log(_dot(alpha[b, hi + 1], beta[b, hi + 1]))
+        for a in range(A):
+            if out[a] == -math.inf:
+                continue
+            if a == pol[s]:
+                continue
+            v[:] = alpha[b, lo]
+            acc = 0.0
+            for u in range(lo, hi + 1):
+                lc = _step(v, tmp, b, u, sup, ev, idx, succ, pol, s, a, scratch)
+                if lc == -math.inf:
+                    acc = -math.inf
+                    break
+                acc += lc - logc[b, u + 1]
+                v[:] = tmp
+            if acc != -math.inf:
+                d = _dot(v, beta[b, hi + 1])
+                acc = acc + math.log(d) - ref if d > 0 else -math.inf
+            out[a] += acc
+
+
+@_jit
+def refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, idx, succ, pol, init, alpha, logc,
+            beta, scratch):
+    """Messages of the trajectories touching s after ``pol[s]`` changed; False if one became
+    impossible (the caller made sure it did not)."""
+    ok = True
+    for n in range(t_ptr[s], t_ptr[s + 1]):
+        b, lo, hi = t_b[n], t_lo[n], t_hi[n]
+        ok &= forward(b, lo, sup, ev, lengths, idx, succ, pol, init, alpha, logc, scratch)
+        backward(b, hi, sup, ev, lengths, idx, succ, pol, beta, scratch)
+    return ok
+
+
+@_jit
+def compiled_sweep(order, u, A, unary, nb_ptr, nb_idx, nb_w, t_ptr, t_b, t_lo, t_hi, sup, ev,
+                   lengths, idx, succ, pol, init, alpha, logc, beta, scratch, record):
+    """A collapsed sweep under a prior with unary ``unary`` (S, A) and Potts couplings
+    ``nb_w`` (already times beta) on a CSR neighbour list: ``record[n]`` gets the normalised
+    log conditional of update n; ``pol`` is updated in place."""
+    W = sup.shape[2]
+    v, tmp = np.empty(W), np.empty(W)
+    lik = np.empty(A)
+    p = np.empty(A)
+    for n in range(order.shape[0]):
+        s = order[n]
+        score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, idx, succ, pol, alpha, logc, beta,
+                    scratch, v, tmp, lik)
+        top = -math.inf
+        for a in range(A):
+            lik[a] += unary[s, a]
+            for m in range(nb_ptr[s], nb_ptr[s + 1]):
+                if pol[nb_idx[m]] == a:
+                    lik[a] += nb_w[m]
+            top = max(top, lik[a])
+        total = 0.0
+        for a in range(A):
+            p[a] = math.exp(lik[a] - top) if lik[a] > -math.inf else 0.0
+            total += p[a]
+        for a in range(A):
+            record[n, a] = lik[a] - top - math.log(total) if p[a] > 0 else -math.inf
+        new = _draw(p, A, u[n])
+        if new != pol[s]:
+            pol[s] = new
+            refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, idx, succ, pol, init, alpha,
+                    logc, beta, scratch)
+
+
+@_jit
+def ffbs(bs, rows, table, sup, ev, lengths, idx, succ, init, u, paths, counts, q):
+    """Forward-filter backward-sample the states and actions of trajectories ``bs`` under the
+    (S, A) action table ``table`` (``rows`` (S, K) its successor probabilities). Writes paths
+    (B, T) (-1 past the length), adds action counts to ``counts`` (S, A) (not the last action,
+    which carries no information) and ``log T[a, s_t, s_t+1]`` per state to ``q`` (S, A) (the
+    data-augmentation table; -inf where impossible). Returns the summed log-likelihood (-inf
+    where a trajectory is impossible). ``u`` (B, T, 2) uniforms."""
+    B, T, W = sup.shape
+    S, A = table.shape
+    K = idx.shape[1]
+    alpha = np.empty((T, W))
+    scratch = np.zeros(S)
+    wts = np.empty(max(W, A))
+    total_ll = 0.0
+    for b in bs:
+        L = lengths[b]
+        total = 0.0
+        for w in range(W):
+            i = sup[b, 0, w]
+            alpha[0, w] = 0.0 if i < 0 else init[i] * ev[b, 0, w]
+            total += alpha[0, w]
+        if total <= 0.0:
+            return -math.inf
+        alpha[0] /= total
+        total_ll += math.log(total)
+        for t in range(L - 1):
+            for w in range(W):
+                i = sup[b, t, w]
+                if i < 0:
+                    break
+                x = alpha[t, w]
+                if x != 0.0:
+                    for k in range(K):
+                        scratch[idx[i, k]] += x * rows[i, k]
+            total = 0.0
+            for w in range(W):
+                j = sup[b, t + 1, w]
+                alpha[t + 1, w] = 0.0 if j < 0 else scratch[j] * ev[b, t + 1, w]
+                total += alpha[t + 1, w]
+            for w in range(W):
+                i = sup[b, t, w]
+                if i < 0:
+                    break
+                for k in range(K):
+                    scratch[idx[i, k]] = 0.0
+            if total <= 0.0:
+                return -math.inf
+            alpha[t + 1] /= total
+            total_ll += math.log(total)
+        paths[b, :] = -1
+        slot = _draw(alpha[L - 1], W, u[b, L - 1, 0])
+        nxt = sup[b, L - 1, slot]
+        paths[b, L - 1] = nxt
+        for t in range(L - 2, -1, -1):
+            for w in range(W):
+                i = sup[b, t, w]
+                wts[w] = 0.0 if i < 0 else alpha[t, w] * _prob(rows, idx, i, nxt)
+            s = sup[b, t, _draw(wts, W, u[b, t, 0])]
+            for a in range(A):
+                p = 0.0
+                for k in range(K):
+                    if idx[s, k] == nxt:
+                        p += succ[a, s, k]
+                wts[a] = table[s, a] * p
+                q[s, a] += math.log(p) if p > 0 else -math.inf
+            counts[s, _draw(wts, A, u[b, t, 1])] += 1.0
+            paths[b, t] = s
+            nxt = s
+    return total_ll

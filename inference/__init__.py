@@ -5,6 +5,7 @@ from .brute_force import BruteForceResult, brute_force
 from .em import EMResult, em, expected_counts
 from .metrics import policy_accuracy
 from .results import FitRecord, Loaded, load, load_fit, save, save_fit
+from .samplers import PosteriorSamples, sample_posterior
 from .selection import (
     SelectionResult,
     cross_validate,
@@ -14,7 +15,8 @@ from .selection import (
     trajectory_folds,
 )
 
-__all__ = ["BruteForceResult", "EMResult", "FitRecord", "Loaded", "SelectionResult",
+__all__ = ["BruteForceResult", "EMResult", "FitRecord", "Loaded", "PosteriorSamples",
+           "SelectionResult", "sample_posterior",
            "brute_force", "cross_validate", "em", "expected_counts", "fit_with_selection",
            "held_out_log_likelihood", "load", "load_fit", "policy_accuracy", "save", "save_fit",
            "score_trajectories", "trajectory_folds"]

@@ -1,5 +1,16 @@
-"""Posterior samplers over policies (built on the model protocol)."""
+"""Posterior samplers over policies (built on the model protocol).
 
+:func:`sample_posterior` (:mod:`.posterior`) runs the chains and returns
+:class:`PosteriorSamples`; :func:`conditional` and :func:`sweep` (:mod:`.collapsed`) are the
+collapsed-Gibbs core that Chib's evidence estimator shares; :func:`rhat` and :func:`ess`
+(:mod:`.diagnostics`) are ArviZ's rank-normalised diagnostics without ArviZ.
+"""
+
+from . import store  # noqa: F401  (registers the "samples" result kind)
 from .collapsed import conditional, sweep
+from .diagnostics import ess, rhat
+from .posterior import METHODS, sample_posterior
+from .samples import PosteriorSamples
 
-__all__ = ["conditional", "sweep"]
+__all__ = ["METHODS", "PosteriorSamples", "conditional", "ess", "rhat", "sample_posterior",
+           "sweep"]

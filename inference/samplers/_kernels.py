@@ -305,3 +305,28 @@ def ffbs(bs, rows, table, sup, ev, lengths, idx, succ, init, u, paths, counts, q
             paths[b, t] = s
             nxt = s
     return total_ll
+
+
+@_jit
+def mrf_sweep(order, u, q, unary, nb_ptr, nb_idx, nb_w, pol, record):
+    """A Gibbs sweep of ``pol`` under ``q[s, a] + unary[s, a] + sum_nb w [a == pol_nb]`` (the
+    policy given sampled paths); ``record[n]`` gets the normalised log conditional."""
+    A = q.shape[1]
+    lp = np.empty(A)
+    p = np.empty(A)
+    for n in range(order.shape[0]):
+        s = order[n]
+        top = -math.inf
+        for a in range(A):
+            lp[a] = q[s, a] + unary[s, a]
+            for m in range(nb_ptr[s], nb_ptr[s + 1]):
+                if pol[nb_idx[m]] == a:
+                    lp[a] += nb_w[m]
+            top = max(top, lp[a])
+        total = 0.0
+        for a in range(A):
+            p[a] = math.exp(lp[a] - top) if lp[a] > -math.inf else 0.0
+            total += p[a]
+        for a in range(A):
+            record[n, a] = lp[a] - top - math.log(total) if p[a] > 0 else -math.inf
+        pol[s] = _draw(p, A, u[n])

@@ -14,9 +14,10 @@ from .selection import (
     score_trajectories,
     trajectory_folds,
 )
+from .vb import VBResult, vb
 
 __all__ = ["BruteForceResult", "EMResult", "FitRecord", "Loaded", "PosteriorSamples",
-           "SelectionResult", "sample_posterior",
-           "brute_force", "cross_validate", "em", "expected_counts", "fit_with_selection",
-           "held_out_log_likelihood", "load", "load_fit", "policy_accuracy", "save", "save_fit",
-           "score_trajectories", "trajectory_folds"]
+           "SelectionResult", "VBResult", "brute_force", "cross_validate", "em",
+           "expected_counts", "fit_with_selection", "held_out_log_likelihood", "load",
+           "load_fit", "policy_accuracy", "sample_posterior", "save", "save_fit",
+           "score_trajectories", "trajectory_folds", "vb"]

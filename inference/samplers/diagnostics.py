@@ -73,25 +73,38 @@ def _autocov(x: np.ndarray) -> np.ndarray:
     return np.fft.irfft(f * np.conj(f), n=size, axis=1)[:, :N] / N
 
 
+def _tau(rho: np.ndarray) -> float:
+    """Integrated autocorrelation time from autocorrelations ``rho`` (N,), rho[0] = 1: Geyer's
+    initial positive then monotone sequence, as ArviZ truncates and averages them."""
+    N = len(rho)
+    r = np.zeros(N)
+    r[0], r[1] = 1.0, rho[1]
+    even, odd, t = 1.0, rho[1], 1
+    while t < N - 3 and even + odd > 0.0:
+        even, odd = rho[t + 1], rho[t + 2]
+        if even + odd >= 0:
+            r[t + 1], r[t + 2] = even, odd
+        t += 2
+    max_t = t - 2
+    if even > 0:
+        r[max_t + 1] = even
+    t = 1
+    while t <= max_t - 2:
+        if r[t + 1] + r[t + 2] > r[t - 1] + r[t]:
+            r[t + 1] = r[t + 2] = (r[t - 1] + r[t]) / 2.0
+        t += 2
+    return -1.0 + 2.0 * r[: max_t + 1].sum() + r[max_t + 1: max_t + 2].sum()
+
+
 def _ess_one(z: np.ndarray) -> np.ndarray:
-    """ESS of (C, N, M) draws per column m (Geyer's initial monotone sequence)."""
+    """ESS of (C, N, M) draws per column m."""
     C, N, M = z.shape
     acov = _autocov(z)
     mean_var = acov[:, 0].mean(0) * N / (N - 1)
     var_plus = mean_var * (N - 1) / N + (z.mean(1).var(0, ddof=1) if C > 1 else 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         rho = 1 - (mean_var - acov.mean(0)) / var_plus  # (N, M)
-    out = np.empty(M)
-    for m in range(M):
-        r = rho[:, m].copy()
-        r[0] = 1.0
-        pairs = r[: N - N % 2].reshape(-1, 2).sum(1)  # rho_2k + rho_2k+1
-        stop = np.flatnonzero(pairs <= 0)
-        pairs = pairs[: stop[0] if len(stop) else len(pairs)]
-        pairs = np.minimum.accumulate(pairs) if len(pairs) else pairs
-        tau = -1 + 2 * pairs.sum() if len(pairs) else 1.0
-        out[m] = C * N / max(tau, 1 / np.log10(C * N))
-    return out
+    return np.array([C * N / max(_tau(rho[:, m]), 1 / np.log10(C * N)) for m in range(M)])
 
 
 def ess(draws) -> np.ndarray:

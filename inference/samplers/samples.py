@@ -113,12 +113,14 @@ class PosteriorSamples:
 
     def marginal_stderr(self) -> Tensor:
         """(*shape, A) Monte Carlo standard error of the draws' mean of each indicator (or
-        entry): ``sd / sqrt(ESS)`` (0 where the draws are constant); an upper bound for the
-        Rao-Blackwellised :attr:`action_marginals`."""
+        entry): ``sd / sqrt(ESS)``, the ESS capped at the number of draws (an ESS above it,
+        which antithetic chains give, is unreliable for rare indicators), 0 where the draws are
+        constant; typically an upper bound for the Rao-Blackwellised :attr:`action_marginals`."""
         x = self._indicators()
+        n = float(x.shape[0] * x.shape[1])
         sd = x.reshape(-1, *x.shape[2:]).std(0)
-        n_eff = torch.nan_to_num(self.ess(), nan=float(x.shape[0] * x.shape[1]))
-        return sd / n_eff.clamp(min=1).sqrt()
+        n_eff = torch.nan_to_num(self.ess(), nan=n).clamp(min=1, max=n)
+        return sd / n_eff.sqrt()
 
     def summary(self) -> dict:
         """Worst-case diagnostics: max R-hat and min ESS over the non-constant indicators, and

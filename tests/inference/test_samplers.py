@@ -54,7 +54,8 @@ def test_deterministic_marginals_equal_enumeration(name, method):
     env, model, demos = grid()
     prior = deterministic_priors(env)[name]
     exact = inference.brute_force(model, demos, prior).action_marginals
-    n = 250 if name in ("regions", "goal") else 600  # their conditionals are not compiled
+    # the collapsed conditionals of these two priors are not compiled: fewer (better) draws
+    n = 250 if name in ("regions", "goal") and method == "collapsed" else 600
     samples = inference.sample_posterior(model, demos, prior, n_samples=n, n_chains=3, seed=4,
                                          method=method)
     within_error(samples, exact)

@@ -5,7 +5,7 @@ from .brute_force import BruteForceResult, brute_force
 from .em import EMResult, em, expected_counts
 from .metrics import policy_accuracy
 from .results import FitRecord, Loaded, load, load_fit, save, save_fit
-from .samplers import PosteriorSamples, sample_posterior
+from .samplers import PosteriorSamples, adjusted_rand_index, sample_posterior
 from .selection import (
     SelectionResult,
     cross_validate,
@@ -17,7 +17,7 @@ from .selection import (
 from .vb import VBResult, vb
 
 __all__ = ["BruteForceResult", "EMResult", "FitRecord", "Loaded", "PosteriorSamples",
-           "SelectionResult", "VBResult", "brute_force", "cross_validate", "em",
-           "expected_counts", "fit_with_selection", "held_out_log_likelihood", "load",
-           "load_fit", "policy_accuracy", "sample_posterior", "save", "save_fit",
-           "score_trajectories", "trajectory_folds", "vb"]
+           "SelectionResult", "VBResult", "adjusted_rand_index", "brute_force",
+           "cross_validate", "em", "expected_counts", "fit_with_selection",
+           "held_out_log_likelihood", "load", "load_fit", "policy_accuracy", "sample_posterior",
+           "save", "save_fit", "score_trajectories", "trajectory_folds", "vb"]

@@ -7,10 +7,11 @@ collapsed-Gibbs core that Chib's evidence estimator shares; :func:`rhat` and :fu
 """
 
 from . import store  # noqa: F401  (registers the "samples" result kind)
+from .clustered import adjusted_rand_index, point_partition
 from .collapsed import conditional, sweep
 from .diagnostics import ess, rhat
 from .posterior import METHODS, sample_posterior
 from .samples import PosteriorSamples
 
-__all__ = ["METHODS", "PosteriorSamples", "conditional", "ess", "rhat", "sample_posterior",
-           "sweep"]
+__all__ = ["METHODS", "PosteriorSamples", "adjusted_rand_index", "conditional", "ess",
+           "point_partition", "rhat", "sample_posterior", "sweep"]

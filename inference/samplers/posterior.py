@@ -139,7 +139,7 @@ def _chain(model, demos, prior, family, method, start, gen, rng):
 
 
 def _run(chain, n_samples, warmup, thin, bar):
-    draws, lls, rb, labels = [], [], None, []
+    draws, lls, rb, labels, lps = [], [], None, [], []
     for sweep in range(warmup + n_samples * thin):
         draw, ll, probs = chain.step()
         bar.update()
@@ -147,13 +147,15 @@ def _run(chain, n_samples, warmup, thin, bar):
             continue
         draws.append(draw)
         lls.append(ll)
-        if hasattr(chain, "labels"):
-            labels.append(chain.labels.clone())
+        if hasattr(chain, "labels_drawn"):  # clustered: the draw's labels and log p(pi, z)
+            labels.append(chain.labels_drawn.clone())
+            lps.append(chain.log_prior)
         if probs is not None:
             rb = probs.clone() if rb is None else rb + probs
     # the conditionals of every kept sweep (thinned ones too would be as valid; kept ones suffice)
     return (torch.stack(draws), torch.tensor(lls, dtype=torch.float64),
-            None if rb is None else rb / len(draws), torch.stack(labels) if labels else None)
+            None if rb is None else rb / len(draws), torch.stack(labels) if labels else None,
+            torch.tensor(lps, dtype=torch.float64))
 
 
 def sample_posterior(model: PolicyModel, demos: Demonstrations, prior: Prior | None = None,
@@ -213,11 +215,7 @@ def sample_posterior(model: PolicyModel, demos: Demonstrations, prior: Prior | N
 
 def _log_prior(prior, policies, out, n_actions) -> torch.Tensor:
     C, N = policies.shape[:2]
-    if getattr(prior, "clustered", False):
-        labels = torch.stack([o[3] for o in out]).reshape(C * N, -1)
-        flat = policies.reshape(C * N, *policies.shape[2:])
-        return torch.tensor([prior.log_joint(p, z, n_actions) for p, z in zip(flat, labels,
-                                                                                strict=True)],
-                            dtype=torch.float64).reshape(C, N)
+    if getattr(prior, "clustered", False):  # log p(pi, z) as each chain scored it
+        return torch.stack([o[4] for o in out])
     return prior.log_prob_many(policies.reshape(C * N, *policies.shape[2:]),
                                n_actions).reshape(C, N)

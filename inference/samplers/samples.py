@@ -192,6 +192,12 @@ class PosteriorSamples:
         z = self.labels.reshape(-1, self.labels.shape[-1])
         return (z[:, :, None] == z[:, None, :]).double().mean(0)
 
+    def point_partition(self) -> Tensor:
+        """(S,) Dahl's least-squares partition of the sampled labels (clustered only)."""
+        from .clustered import point_partition
+
+        return point_partition(self.labels, self.co_clustering)
+
     def to_arviz(self):
         """An ArviZ InferenceData: posterior ``policy`` (chain, draw, *entry) and
         ``indicator`` (deterministic) or ``pi`` (stochastic), sample_stats ``lp`` (log

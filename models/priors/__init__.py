@@ -11,17 +11,21 @@ A prior over stochastic policies (``stochastic = True``, e.g. :class:`Dirichlet`
 probability tables and its ``m_step`` takes the expected action counts ``C`` (S, A) instead.
 With a prior, EM is generalised EM: the log posterior ``log p(y | pi) + log p(pi)`` never
 decreases. A factorised prior decouples the M-step per state; :class:`Independent` applies one
-prior to each policy of a model with several.
+prior to each policy of a model with several. :class:`ClusteredControllers` (states sharing
+Dirichlet controllers under a finite, CRP or distance-dependent CRP partition) is sampled, not
+maximised (``inference.sample_posterior``).
 """
 
 from .base import Prior, argmax_keep, ties
+from .clustered import ClusteredControllers
 from .components import Independent, for_table
 from .dirichlet import Dirichlet
 from .factorised import Categorical, Factorised, Uniform
 from .goal import Boltzmann, GoalDirected
+from .partitions import CRP, DistanceCRP, FinitePartition
 from .potts import Potts
 from .regions import Regions, RegionsCRP, RegionState
 
-__all__ = ["Boltzmann", "Categorical", "Dirichlet", "Factorised", "GoalDirected", "Independent",
-           "Potts", "Prior", "RegionState", "Regions", "RegionsCRP", "Uniform", "argmax_keep",
-           "for_table", "ties"]
+__all__ = ["CRP", "Boltzmann", "Categorical", "ClusteredControllers", "Dirichlet", "DistanceCRP",
+           "Factorised", "FinitePartition", "GoalDirected", "Independent", "Potts", "Prior",
+           "RegionState", "Regions", "RegionsCRP", "Uniform", "argmax_keep", "for_table", "ties"]

@@ -254,9 +254,15 @@ class PolicyRecognition(ChainModel):
 
         A single trajectory is declared without the plate (Pyro cannot contract marginals over a
         plate of size one, pyro-ppl/pyro#3102), so its sites are unbatched scalars.
+
+        ``policy`` may be a (S, A) tensor that requires grad (e.g. a ``pi`` site drawn from a
+        Dirichlet in an enclosing program): it is validated on a detached copy and used as
+        is, so that NUTS and SVI can differentiate through the program.
         """
         self.check(demos)
         probs = self.action_probabilities(policy)
+        if isinstance(policy, Tensor) and policy.requires_grad:  # a differentiable table (NUTS,
+            probs = policy.to(torch.float64)  # SVI): validated above, used with its graph
         y = demos.padded()
         observed = ~self.observation.missing(y)
         y = self.observation.fill_missing(y)

@@ -23,9 +23,10 @@ import numpy as np
 from numba import njit
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
+_inline = njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
 
-@_jit
+@_inline
 def _draw(weights, n, u):
     """Index drawn from the first ``n`` non-negative ``weights`` by the uniform ``u``."""
     total = 0.0
@@ -43,7 +44,7 @@ def _draw(weights, n, u):
     return n - 1
 
 
-@_jit
+@_inline
 def _prob(rows, idx, i, j):
     """P[i, j] from a row table ``rows`` (S, K) on the successor table (slots summed)."""
     p = 0.0
@@ -53,7 +54,7 @@ def _prob(rows, idx, i, j):
     return p
 
 
-@_jit
+@_inline
 def _step(v, out, b, u, sup, ev, idx, succ, pol, s_over, a_over, scratch):
     """out = normalised (v P) * e at step u + 1 of trajectory b under the deterministic
     ``pol`` with ``pol[s_over] = a_over``; returns log of the normaliser (-inf if zero)."""
@@ -150,7 +151,7 @@ def backward(b, stop, sup, ev, lengths, idx, succ, pol, beta, scratch):
                 beta[b, u, w] /= total
 
 
-@_jit
+@_inline
 def _dot(x, y):
     acc = 0.0
     for w in range(x.shape[0]):

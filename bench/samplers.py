@@ -78,7 +78,8 @@ def mixing(n_samples: int) -> list[tuple]:
     demos = model.simulate(truth, 4, 10, seed=3)
     out = []
     for name, prior in (("Uniform", Uniform()), ("Potts(1)", Potts(env.neighbors, 1.0))):
-        exact = inference.brute_force(model, demos, prior).action_marginals
+        exact = inference.brute_force(model, demos, prior,
+                                      max_policies=4**9).action_marginals
         for method in ("collapsed", "augmented"):
             s = inference.sample_posterior(model, demos, prior, n_samples=n_samples,
                                            n_chains=4, seed=0, method=method)

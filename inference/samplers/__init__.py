@@ -10,8 +10,9 @@ from . import store  # noqa: F401  (registers the "samples" result kind)
 from .clustered import adjusted_rand_index, point_partition
 from .collapsed import conditional, sweep
 from .diagnostics import ess, rhat
+from .plots import plot_action_marginals
 from .posterior import METHODS, sample_posterior
 from .samples import PosteriorSamples
 
 __all__ = ["METHODS", "PosteriorSamples", "adjusted_rand_index", "conditional", "ess",
-           "point_partition", "rhat", "sample_posterior", "sweep"]
+           "plot_action_marginals", "point_partition", "rhat", "sample_posterior", "sweep"]

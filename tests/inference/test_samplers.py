@@ -236,3 +236,19 @@ def test_bad_arguments():
         inference.sample_posterior(model, demos, "potts")
     with pytest.raises(ModelError, match="Dirichlet alpha has shape"):
         inference.sample_posterior(model, demos, Dirichlet(torch.ones(3)))
+
+
+def test_plot_action_marginals():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from inference.samplers import plot_action_marginals
+
+    env, model, demos = grid(seed=0)
+    s = inference.sample_posterior(model, demos, Uniform(), n_samples=20, n_chains=1, seed=0)
+    ax = plot_action_marginals(s.action_marginals, env)
+    assert len(ax.patches) > 0  # one arrow per likely action
+    ax = plot_action_marginals(s.action_marginals)
+    assert ax.images[0].get_array().shape == (env.n_states, 4)
+    with pytest.raises(ModelError, match="distributions"):
+        plot_action_marginals(torch.ones(3, 2))

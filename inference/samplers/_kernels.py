@@ -159,34 +159,77 @@ def _dot(x, y):
     return acc
 
 
+@_inline
+def _scatter_candidates(s, b, u, sup, idx, succ, pol, live, v, cs):
+    """cs[a] += v[a] P_a at step u of trajectory b for every live candidate a, where P_a is
+    the chain with pol[s] = a (rows of other states shared by all candidates)."""
+    W, K, A = sup.shape[2], idx.shape[1], v.shape[0]
+    for w in range(W):
+        i = sup[b, u, w]
+        if i < 0:
+            break
+        if i == s:
+            for a in range(A):
+                if live[a] and v[a, w] != 0.0:
+                    for k in range(K):
+                        cs[a, idx[i, k]] += v[a, w] * succ[a, i, k]
+        else:
+            pa = pol[i]
+            for k in range(K):
+                j, p = idx[i, k], succ[pa, i, k]
+                for a in range(A):
+                    if live[a]:
+                        cs[a, j] += v[a, w] * p
+
+
 @_jit
 def score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, idx, succ, pol, alpha, logc, beta,
-                scratch, v, tmp, out):
+                cs, v, tmp, out):
     """out[a] = log p(y | pol with pol[s] = a) - log p(y | pol), summed over the trajectories
-    whose posterior can visit s (the windows [t_lo, t_hi] of the touch list of s)."""
+    whose posterior can visit s (the windows [t_lo, t_hi] of the touch list of s); all
+    candidates are propagated together (``v``, ``tmp`` (A, W), ``cs`` (A, S) zero scratch)."""
+    W, K = sup.shape[2], idx.shape[1]
+    live = np.empty(A, dtype=np.bool_)
+    acc = np.empty(A)
+    cur = pol[s]
     for a in range(A):
         out[a] = 0.0
     for n in range(t_ptr[s], t_ptr[s + 1]):
         b, lo, hi = t_b[n], t_lo[n], t_hi[n]
+        for a in range(A):
+            live[a] = a != cur and out[a] != -math.inf
+            acc[a] = 0.0
+            if live[a]:
+                v[a, :] = alpha[b, lo]
+        for u in range(lo, hi + 1):
+            _scatter_candidates(s, b, u, sup, idx, succ, pol, live, v, cs)
+            for a in range(A):
+                if not live[a]:
+                    continue
+                total = 0.0
+                for w in range(W):
+                    j = sup[b, u + 1, w]
+                    tmp[a, w] = 0.0 if j < 0 else cs[a, j] * ev[b, u + 1, w]
+                    total += tmp[a, w]
+                if total <= 0.0:
+                    live[a], acc[a] = False, -math.inf
+                    continue
+                for w in range(W):
+                    v[a, w] = tmp[a, w] / total
+                acc[a] += math.log(total) - logc[b, u + 1]
+            for w in range(W):
+                i = sup[b, u, w]
+                if i < 0:
+                    break
+                for k in range(K):
+                    for a in range(A):
+                        cs[a, idx[i, k]] = 0.0
         ref = math.log(_dot(alpha[b, hi + 1], beta[b, hi + 1]))
         for a in range(A):
-            if out[a] == -math.inf:
+            if a == cur or out[a] == -math.inf:
                 continue
-            if a == pol[s]:
-                continue
-            v[:] = alpha[b, lo]
-            acc = 0.0
-            for u in range(lo, hi + 1):
-                lc = _step(v, tmp, b, u, sup, ev, idx, succ, pol, s, a, scratch)
-                if lc == -math.inf:
-                    acc = -math.inf
-                    break
-                acc += lc - logc[b, u + 1]
-                v[:] = tmp
-            if acc != -math.inf:
-                d = _dot(v, beta[b, hi + 1])
-                acc = acc + math.log(d) - ref if d > 0 else -math.inf
-            out[a] += acc
+            d = _dot(v[a], beta[b, hi + 1]) if acc[a] != -math.inf else 0.0
+            out[a] = out[a] + acc[a] + math.log(d) - ref if d > 0 else -math.inf
 
 
 @_jit
@@ -209,13 +252,13 @@ def compiled_sweep(order, u, A, unary, nb_ptr, nb_idx, nb_w, t_ptr, t_b, t_lo, t
     ``nb_w`` (already times beta) on a CSR neighbour list: ``record[n]`` gets the normalised
     log conditional of update n; ``pol`` is updated in place."""
     W = sup.shape[2]
-    v, tmp = np.empty(W), np.empty(W)
+    v, tmp, cs = np.empty((A, W)), np.empty((A, W)), np.zeros((A, scratch.shape[0]))
     lik = np.empty(A)
     p = np.empty(A)
     for n in range(order.shape[0]):
         s = order[n]
         score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, idx, succ, pol, alpha, logc, beta,
-                    scratch, v, tmp, lik)
+                    cs, v, tmp, lik)
         top = -math.inf
         for a in range(A):
             lik[a] += unary[s, a]

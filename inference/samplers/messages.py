@@ -45,7 +45,8 @@ class MessageCache:
         self.logc = np.zeros((B, T))
         self.scratch = np.zeros(len(support.init))
         self.policy: np.ndarray | None = None
-        self._v, self._tmp, self._out = np.empty(W), np.empty(W), np.empty(n_actions)
+        self._v, self._tmp = np.empty((n_actions, W)), np.empty((n_actions, W))
+        self._cs, self._out = np.zeros((n_actions, len(support.init))), np.empty(n_actions)
 
     def rebuild(self, policy: np.ndarray) -> None:
         """Every trajectory's messages under ``policy`` (ImpossibleData if one is impossible)."""
@@ -79,7 +80,7 @@ class MessageCache:
         """(A,) ``log p(y | pi with pi_state = a) - log p(y | pi)`` (-inf: impossible)."""
         s = self.s
         K.score_entry(state, self.A, s.t_ptr, s.t_b, s.t_lo, s.t_hi, s.sup, s.ev, s.idx, s.succ,
-                      self.policy, self.alpha, self.logc, self.beta, self.scratch, self._v,
+                      self.policy, self.alpha, self.logc, self.beta, self._cs, self._v,
                       self._tmp, self._out)
         return self._out.copy()
 

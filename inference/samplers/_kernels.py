@@ -55,9 +55,9 @@ def _prob(rows, idx, i, j):
 
 
 @_inline
-def _step(v, out, b, u, sup, ev, idx, succ, pol, s_over, a_over, scratch):
-    """out = normalised (v P) * e at step u + 1 of trajectory b under the deterministic
-    ``pol`` with ``pol[s_over] = a_over``; returns log of the normaliser (-inf if zero)."""
+def _step(v, out, b, u, sup, ev, idx, rows, scratch):
+    """out = normalised (v P) * e at step u + 1 of trajectory b, ``P`` given by its successor
+    rows ``rows`` (S, K); returns log of the normaliser (-inf if zero)."""
     W, K = sup.shape[2], idx.shape[1]
     for w in range(W):
         i = sup[b, u, w]
@@ -66,16 +66,12 @@ def _step(v, out, b, u, sup, ev, idx, succ, pol, s_over, a_over, scratch):
         x = v[w]
         if x == 0.0:
             continue
-        a = a_over if i == s_over else pol[i]
         for k in range(K):
-            scratch[idx[i, k]] += x * succ[a, i, k]
+            scratch[idx[i, k]] += x * rows[i, k]
     total = 0.0
     for w in range(W):
         j = sup[b, u + 1, w]
-        if j < 0:
-            out[w] = 0.0
-            continue
-        out[w] = scratch[j] * ev[b, u + 1, w]
+        out[w] = 0.0 if j < 0 else scratch[j] * ev[b, u + 1, w]
         total += out[w]
     for w in range(W):
         i = sup[b, u, w]
@@ -91,9 +87,9 @@ def _step(v, out, b, u, sup, ev, idx, succ, pol, s_over, a_over, scratch):
 
 
 @_jit
-def forward(b, start, sup, ev, lengths, idx, succ, pol, init, alpha, logc, scratch):
-    """Refill alpha[b, t], logc[b, t] for t > start (t >= 0 when start < 0). False if the
-    trajectory is impossible under ``pol``."""
+def forward(b, start, sup, ev, lengths, idx, rows, init, alpha, logc, scratch):
+    """Refill alpha[b, t], logc[b, t] for t > start (t >= 0 when start < 0) under the chain of
+    successor rows ``rows`` (S, K). False if the trajectory is impossible."""
     W = sup.shape[2]
     if start < 0:
         total = 0.0
@@ -108,7 +104,7 @@ def forward(b, start, sup, ev, lengths, idx, succ, pol, init, alpha, logc, scrat
         logc[b, 0] = math.log(total)
         start = 0
     for u in range(start, lengths[b] - 1):
-        lc = _step(alpha[b, u], alpha[b, u + 1], b, u, sup, ev, idx, succ, pol, -1, 0, scratch)
+        lc = _step(alpha[b, u], alpha[b, u + 1], b, u, sup, ev, idx, rows, scratch)
         if lc == -math.inf:
             return False
         logc[b, u + 1] = lc
@@ -116,7 +112,7 @@ def forward(b, start, sup, ev, lengths, idx, succ, pol, init, alpha, logc, scrat
 
 
 @_jit
-def backward(b, stop, sup, ev, lengths, idx, succ, pol, beta, scratch):
+def backward(b, stop, sup, ev, lengths, idx, rows, beta, scratch):
     """Refill beta[b, t] for t <= stop (from beta[b, stop + 1]; all t when stop >= L - 1)."""
     W, K = sup.shape[2], idx.shape[1]
     L = lengths[b]
@@ -138,7 +134,7 @@ def backward(b, stop, sup, ev, lengths, idx, succ, pol, beta, scratch):
                 continue
             acc = 0.0
             for k in range(K):
-                acc += succ[pol[i], i, k] * scratch[idx[i, k]]
+                acc += rows[i, k] * scratch[idx[i, k]]
             beta[b, u, w] = acc
             total += acc
         for w in range(W):
@@ -233,21 +229,44 @@ def score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, idx, succ, pol, alpha, lo
 
 
 @_jit
-def refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, idx, succ, pol, init, alpha, logc,
-            beta, scratch):
-    """Messages of the trajectories touching s after ``pol[s]`` changed; False if one became
-    impossible (the caller made sure it did not)."""
+def refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, idx, succ, pol, rows, init, alpha,
+            logc, beta, scratch):
+    """Set ``rows[s]`` to action ``pol[s]``'s and refresh the messages of the trajectories
+    touching s; False if one became impossible (the caller made sure it did not)."""
+    rows[s] = succ[pol[s], s]
     ok = True
     for n in range(t_ptr[s], t_ptr[s + 1]):
         b, lo, hi = t_b[n], t_lo[n], t_hi[n]
-        ok &= forward(b, lo, sup, ev, lengths, idx, succ, pol, init, alpha, logc, scratch)
-        backward(b, hi, sup, ev, lengths, idx, succ, pol, beta, scratch)
+        ok &= forward(b, lo, sup, ev, lengths, idx, rows, init, alpha, logc, scratch)
+        backward(b, hi, sup, ev, lengths, idx, rows, beta, scratch)
     return ok
+
+
+@_inline
+def _prior_draw(s, lp, unary, nb_ptr, nb_idx, nb_w, pol, p, record, u):
+    """Add the prior's conditional (unary + Potts couplings to the neighbours' actions) to the
+    log weights ``lp`` (A,) of state s, write the normalised log conditional to ``record`` and
+    return the inverse-CDF draw by ``u`` (``p`` scratch)."""
+    A = lp.shape[0]
+    top = -math.inf
+    for a in range(A):
+        lp[a] += unary[s, a]
+        for m in range(nb_ptr[s], nb_ptr[s + 1]):
+            if pol[nb_idx[m]] == a:
+                lp[a] += nb_w[m]
+        top = max(top, lp[a])
+    total = 0.0
+    for a in range(A):
+        p[a] = math.exp(lp[a] - top) if lp[a] > -math.inf else 0.0
+        total += p[a]
+    for a in range(A):
+        record[a] = lp[a] - top - math.log(total) if p[a] > 0 else -math.inf
+    return _draw(p, A, u)
 
 
 @_jit
 def compiled_sweep(order, u, A, unary, nb_ptr, nb_idx, nb_w, t_ptr, t_b, t_lo, t_hi, sup, ev,
-                   lengths, idx, succ, pol, init, alpha, logc, beta, scratch, record):
+                   lengths, idx, succ, pol, rows, init, alpha, logc, beta, scratch, record):
     """A collapsed sweep under a prior with unary ``unary`` (S, A) and Potts couplings
     ``nb_w`` (already times beta) on a CSR neighbour list: ``record[n]`` gets the normalised
     log conditional of update n; ``pol`` is updated in place."""
@@ -259,24 +278,11 @@ def compiled_sweep(order, u, A, unary, nb_ptr, nb_idx, nb_w, t_ptr, t_b, t_lo, t
         s = order[n]
         score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, idx, succ, pol, alpha, logc, beta,
                     cs, v, tmp, lik)
-        top = -math.inf
-        for a in range(A):
-            lik[a] += unary[s, a]
-            for m in range(nb_ptr[s], nb_ptr[s + 1]):
-                if pol[nb_idx[m]] == a:
-                    lik[a] += nb_w[m]
-            top = max(top, lik[a])
-        total = 0.0
-        for a in range(A):
-            p[a] = math.exp(lik[a] - top) if lik[a] > -math.inf else 0.0
-            total += p[a]
-        for a in range(A):
-            record[n, a] = lik[a] - top - math.log(total) if p[a] > 0 else -math.inf
-        new = _draw(p, A, u[n])
+        new = _prior_draw(s, lik, unary, nb_ptr, nb_idx, nb_w, pol, p, record[n], u[n])
         if new != pol[s]:
             pol[s] = new
-            refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, idx, succ, pol, init, alpha,
-                    logc, beta, scratch)
+            refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, idx, succ, pol, rows, init,
+                    alpha, logc, beta, scratch)
 
 
 @_jit
@@ -306,29 +312,10 @@ def ffbs(bs, rows, table, sup, ev, lengths, idx, succ, init, u, paths, counts, q
         alpha[0] /= total
         total_ll += math.log(total)
         for t in range(L - 1):
-            for w in range(W):
-                i = sup[b, t, w]
-                if i < 0:
-                    break
-                x = alpha[t, w]
-                if x != 0.0:
-                    for k in range(K):
-                        scratch[idx[i, k]] += x * rows[i, k]
-            total = 0.0
-            for w in range(W):
-                j = sup[b, t + 1, w]
-                alpha[t + 1, w] = 0.0 if j < 0 else scratch[j] * ev[b, t + 1, w]
-                total += alpha[t + 1, w]
-            for w in range(W):
-                i = sup[b, t, w]
-                if i < 0:
-                    break
-                for k in range(K):
-                    scratch[idx[i, k]] = 0.0
-            if total <= 0.0:
+            lc = _step(alpha[t], alpha[t + 1], b, t, sup, ev, idx, rows, scratch)
+            if lc == -math.inf:
                 return -math.inf
-            alpha[t + 1] /= total
-            total_ll += math.log(total)
+            total_ll += lc
         paths[b, :] = -1
         slot = _draw(alpha[L - 1], W, u[b, L - 1, 0])
         nxt = sup[b, L - 1, slot]
@@ -360,17 +347,5 @@ def mrf_sweep(order, u, q, unary, nb_ptr, nb_idx, nb_w, pol, record):
     p = np.empty(A)
     for n in range(order.shape[0]):
         s = order[n]
-        top = -math.inf
-        for a in range(A):
-            lp[a] = q[s, a] + unary[s, a]
-            for m in range(nb_ptr[s], nb_ptr[s + 1]):
-                if pol[nb_idx[m]] == a:
-                    lp[a] += nb_w[m]
-            top = max(top, lp[a])
-        total = 0.0
-        for a in range(A):
-            p[a] = math.exp(lp[a] - top) if lp[a] > -math.inf else 0.0
-            total += p[a]
-        for a in range(A):
-            record[n, a] = lp[a] - top - math.log(total) if p[a] > 0 else -math.inf
-        pol[s] = _draw(p, A, u[n])
+        lp[:] = q[s]
+        pol[s] = _prior_draw(s, lp, unary, nb_ptr, nb_idx, nb_w, pol, p, record[n], u[n])

@@ -45,6 +45,7 @@ class MessageCache:
         self.logc = np.zeros((B, T))
         self.scratch = np.zeros(len(support.init))
         self.policy: np.ndarray | None = None
+        self.rows = np.zeros(support.idx.shape)  # successor rows of the policy's chain
         self._v, self._tmp = np.empty((n_actions, W)), np.empty((n_actions, W))
         self._cs, self._out = np.zeros((n_actions, len(support.init))), np.empty(n_actions)
 
@@ -52,13 +53,14 @@ class MessageCache:
         """Every trajectory's messages under ``policy`` (ImpossibleData if one is impossible)."""
         s = self.s
         self.policy = policy.astype(np.int64).copy()
+        self.rows[:] = s.succ[self.policy, np.arange(len(self.policy))]
         for b in range(len(s.lengths)):
-            if not K.forward(b, -1, s.sup, s.ev, s.lengths, s.idx, s.succ, self.policy, s.init,
+            if not K.forward(b, -1, s.sup, s.ev, s.lengths, s.idx, self.rows, s.init,
                              self.alpha, self.logc, self.scratch):
                 self.policy = None
                 raise ImpossibleData(f"trajectory {b} is impossible under the policy")
-            K.backward(b, int(s.lengths[b]) - 1, s.sup, s.ev, s.lengths, s.idx, s.succ,
-                       self.policy, self.beta, self.scratch)
+            K.backward(b, int(s.lengths[b]) - 1, s.sup, s.ev, s.lengths, s.idx, self.rows,
+                       self.beta, self.scratch)
 
     def sync(self, policy: np.ndarray) -> None:
         """Bring the messages to ``policy`` (changed entries refreshed one by one, or all)."""
@@ -71,8 +73,8 @@ class MessageCache:
         for state in changed.tolist():
             self.policy[state] = policy[state]
             if not K.refresh(state, s.t_ptr, s.t_b, s.t_lo, s.t_hi, s.sup, s.ev, s.lengths,
-                             s.idx, s.succ, self.policy, s.init, self.alpha, self.logc,
-                             self.beta, self.scratch):
+                             s.idx, s.succ, self.policy, self.rows, s.init, self.alpha,
+                             self.logc, self.beta, self.scratch):
                 self.policy = None
                 raise ImpossibleData("a trajectory is impossible under the policy")
 
@@ -95,8 +97,8 @@ class MessageCache:
         s = self.s
         record = np.empty((len(order), self.A))
         K.compiled_sweep(order, u, self.A, unary, *pairs, s.t_ptr, s.t_b, s.t_lo, s.t_hi, s.sup,
-                         s.ev, s.lengths, s.idx, s.succ, self.policy, s.init, self.alpha,
-                         self.logc, self.beta, self.scratch, record)
+                         s.ev, s.lengths, s.idx, s.succ, self.policy, self.rows, s.init,
+                         self.alpha, self.logc, self.beta, self.scratch, record)
         return record
 
 

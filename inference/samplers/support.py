@@ -17,7 +17,6 @@ import weakref
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from models.recognition import PolicyRecognition
 
@@ -99,7 +98,3 @@ def _touches(sup: np.ndarray, lengths: np.ndarray, S: int):
     np.add.at(t_ptr, states + 1, 1)
     return np.cumsum(t_ptr), trajs.astype(np.int64), first[hit], last[hit]
 
-
-def tensor(x) -> torch.Tensor:
-    """A numpy result as a torch tensor (no copy)."""
-    return torch.from_numpy(np.ascontiguousarray(x))

@@ -136,3 +136,17 @@ def test_adjusted_rand_index():
     vals = [inference.adjusted_rand_index(rng.integers(0, 3, 60), rng.integers(0, 3, 60))
             for _ in range(200)]
     assert abs(np.mean(vals)) < 0.02
+
+
+def test_clustered_samples_save_and_load(tmp_path):
+    env = models.GridWorld(2, 2, slip=0.1)
+    model = models.PolicyRecognition(env, models.NeighborNoise(env, 0.8))
+    prior = ClusteredControllers(DistanceCRP.from_env(env, alpha=0.5, scale=1.0), 1.0)
+    demos = model.simulate(torch.full((4, 4), 0.25, dtype=torch.float64), 2, 5, seed=0)
+    s = inference.sample_posterior(model, demos, prior, n_samples=10, n_chains=2, seed=1)
+    assert torch.isfinite(s.log_prior).all()
+    inference.save(tmp_path / "c.json", s, model, prior=prior)
+    back = inference.load(tmp_path / "c.json")
+    assert torch.equal(back.labels, s.labels) and torch.equal(back.policies, s.policies)
+    assert back.rebuild_prior().describe() == prior.describe()
+    assert torch.equal(back.result.co_clustering, s.co_clustering)

@@ -1,8 +1,10 @@
 """``inference.sample_posterior``: MCMC over the policy table, chains, seeds and starts.
 
-Methods (``method="auto"`` picks the first of each line, chosen by the measurements in
-``bench/samplers.py``: collapsed Gibbs mixes far better than data augmentation on
-deterministic tables, where a sampled path pins the policy that generated it):
+Methods (``method="auto"`` picks the first of each line). For deterministic tables the choice
+is measured by ``python -m bench.samplers`` (3x3 grid, 4 x 10 steps, 4 chains x 2000 draws):
+collapsed Gibbs reached max R-hat 1.000 / 1.001 and min ESS 4094 / 3325 (Uniform / Potts(1)),
+data augmentation R-hat 1.28 and ESS 11 / 15 — a sampled path pins the policy that generated
+it, so the augmented chain barely moves:
 
 * deterministic tables, any prior: ``"collapsed"`` (:class:`.chains.Collapsed`, any model of
   the protocol), ``"augmented"`` (:class:`.chains.Augmented`);

@@ -41,7 +41,7 @@ def test_pyro_model_is_differentiable_in_the_policy():
     num = (float(model.log_likelihood(demos, pi.detach() + eps * direction).sum())
            - float(model.log_likelihood(demos, pi.detach() - eps * direction).sum())) / (2 * eps)
     assert abs(float((grad * direction).sum()) - num) < 1e-6
-    assert abs(float(ll) - float(model.log_likelihood(demos, pi.detach()).sum())) < 1e-9
+    assert abs(float(ll.detach()) - float(model.log_likelihood(demos, pi.detach()).sum())) < 1e-9
 
 
 @pytest.mark.slow

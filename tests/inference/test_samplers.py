@@ -47,10 +47,12 @@ def test_deterministic_marginals_equal_enumeration(name, method):
     env, model, demos = grid()
     prior = deterministic_priors(env)[name]
     exact = inference.brute_force(model, demos, prior).action_marginals
-    # the collapsed conditionals of these two priors are not compiled: fewer (better) draws
-    n = 250 if name in ("regions", "goal") and method == "collapsed" else 600
-    samples = inference.sample_posterior(model, demos, prior, n_samples=n, n_chains=3, seed=4,
-                                         method=method)
+    # the collapsed conditionals of these two priors are not compiled (their log_prob_many is
+    # called per entry): fewer draws (the tolerance follows from the ESS); data augmentation
+    # mixes slowly (bench/samplers.py) and needs its 3 x 600
+    slow = name in ("regions", "goal") and method == "collapsed"
+    samples = inference.sample_posterior(model, demos, prior, n_samples=250 if slow else 600,
+                                         n_chains=2 if slow else 3, seed=4, method=method)
     within_error(samples, exact)
     assert samples.summary()["max_rhat"] < 1.05
 

@@ -6,7 +6,7 @@
 #   TORCH_SPEC   the torch requirement installed first  (default: torch==2.13.0, the CPU wheel
 #                on the project's machines; elsewhere e.g. TORCH_SPEC=torch and
 #                TORCH_PIP_ARGS="--index-url <your CPU or CUDA wheel index>")
-#   EXTRAS       the optional dependency groups         (default: dev,docs,notebooks: the
+#   EXTRAS       the optional dependency groups         (default: dev,docs,notebooks,bayes: the
 #                tests, the tutorials (with Jupyter's widgets) and the documentation site;
 #                the package itself needs none)
 set -euo pipefail
@@ -14,7 +14,7 @@ cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
 PYTHON=${PYTHON:-python3}
 TORCH_SPEC=${TORCH_SPEC:-torch==2.13.0}
-EXTRAS=${EXTRAS:-dev,docs,notebooks}
+EXTRAS=${EXTRAS:-dev,docs,notebooks,bayes}
 if [ ! -x "$VENV/bin/python" ]; then
     "$PYTHON" -m venv "$VENV"
 fi

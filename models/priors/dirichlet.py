@@ -92,7 +92,7 @@ class Dirichlet(Prior):
         """
         counts = torch.as_tensor(Q, dtype=torch.float64)
         S, A = counts.shape
-        m = counts + self.concentration(S, A) - 1
+        m = counts + (self.concentration(S, A) - 1)  # not (C + alpha) - 1: C ~ 1e-20 survives
         bad = m < -1e-12
         if bad.any():
             s, a = (int(i) for i in bad.nonzero()[0])

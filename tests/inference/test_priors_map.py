@@ -235,3 +235,12 @@ def test_prior_that_does_not_fit_the_model_raises_model_error():
         inference.em(model, demos, GoalDirected(models.GridWorld(3, 3), 8))
     with pytest.raises(ModelError, match="Categorical prior"):
         inference.em(model, demos, Categorical([0.5, 0.5]))
+
+
+def test_dirichlet_map_keeps_tiny_counts():
+    """Regression: pi ∝ (C + alpha) - 1 lost counts below 1e-16 at alpha = 1 (1 + 1e-20 - 1 = 0),
+    so a positive count met a zero probability and EM's objective became -inf."""
+    counts = torch.tensor([[1e-20, 1.8, 7.2]], dtype=torch.float64)
+    table = models.priors.Dirichlet(1.0).m_step(counts)
+    assert (table > 0).all()
+    torch.testing.assert_close(table, counts / counts.sum(), rtol=1e-15, atol=0)

@@ -135,6 +135,14 @@ def fast_simulate(model, policy: Tensor, B: int, T: int, seed: int):
                           [torch.from_numpy(x.copy()) for x in states])
 
 
+def _timed(setup: dict[str, float], name: str, build):
+    """``build()``, its seconds recorded as ``setup[name]``."""
+    start = time.perf_counter()
+    out = build()
+    setup[name] = time.perf_counter() - start
+    return out
+
+
 def gridworld(n: int, B: int, T: int, *, seed: int = 0, slip: float = 0.1,
               p_correct: float = 0.8, evidence: bool = True, fast: bool = False) -> ChainProblem:
     """An n x n GridWorld (slip), NeighborNoise observations, a random deterministic policy and
@@ -146,23 +154,15 @@ def gridworld(n: int, B: int, T: int, *, seed: int = 0, slip: float = 0.1,
     from models.recognition import PolicyRecognition
 
     setup = {}
-    start = time.perf_counter()
-    env = GridWorld(n, n, slip=slip)
-    setup["environment"] = time.perf_counter() - start
-    start = time.perf_counter()
-    observation = NeighborNoise(env, p_correct)
-    setup["observation model"] = time.perf_counter() - start
+    env = _timed(setup, "environment", lambda: GridWorld(n, n, slip=slip))
+    observation = _timed(setup, "observation model", lambda: NeighborNoise(env, p_correct))
     model = PolicyRecognition(env, observation)
     S = env.n_states
     policy = torch.randint(0, env.n_actions, (S,), generator=torch.Generator().manual_seed(seed))
-    start = time.perf_counter()
-    demos = fast_simulate(model, policy, B, T, seed) if fast else \
-        model.simulate(policy, B, T, seed=seed)
-    setup["simulation"] = time.perf_counter() - start
-    start = time.perf_counter()
-    log_obs = model.observation_log_likelihood(demos) if evidence else \
-        torch.empty(B, T, 0, dtype=torch.float64)
-    setup["log_obs"] = time.perf_counter() - start
+    demos = _timed(setup, "simulation", lambda: fast_simulate(model, policy, B, T, seed) if fast
+                   else model.simulate(policy, B, T, seed=seed))
+    log_obs = _timed(setup, "log_obs", lambda: model.observation_log_likelihood(demos)
+                     if evidence else torch.empty(B, T, 0, dtype=torch.float64))
 
     def auto():
         if hasattr(model, "chain_log_transitions"):  # the library's dense/sparse choice

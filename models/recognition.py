@@ -240,17 +240,8 @@ class PolicyRecognition(ChainModel):
         probs = self.action_probabilities(policy)
         if isinstance(policy, Tensor) and policy.requires_grad:  # a differentiable table (NUTS,
             probs = policy.to(torch.float64)  # SVI): validated above, used with its graph
-        y = demos.padded()
-        observed = ~self.observation.missing(y)
-        y = self.observation.fill_missing(y)
-        B, T = y.shape[:2]
-        valid = torch.arange(T) < demos.lengths[:, None]  # (B, T): s_t exists
-        if B == 1:
-            y, observed, valid = y[0], observed[0], valid[0]
-            plate = contextlib.nullcontext()
-        else:
-            y, observed, valid = y.transpose(0, 1), observed.T, valid.T  # time first
-            plate = pyro.plate("trajectories", B, dim=-1)
+        y, observed, valid, plate = self._time_major(demos)
+        T = valid.shape[0]
         # log-probabilities as logits: Categorical(probs=...) would clamp exact zeros to 1e-16
         log_probs, log_trans = probs.log(), self.env.transitions.log()
         log_stay = torch.eye(self.n_states, dtype=torch.float64).log()
@@ -275,6 +266,19 @@ class PolicyRecognition(ChainModel):
                     pyro.factor(f"tilt_s_{t}", transition_tilt[s, s_next] * valid[t])
                 self._observe(t, s_next, y, observed)
                 s = s_next
+
+    def _time_major(self, demos: Demonstrations):
+        """Observations (T, B, ...), observed and valid masks (T, B) and the trajectory plate;
+        a single trajectory unbatched ((T, ...), (T,), no plate: pyro-ppl/pyro#3102)."""
+        y = demos.padded()
+        observed = ~self.observation.missing(y)
+        y = self.observation.fill_missing(y)
+        B, T = y.shape[:2]
+        valid = torch.arange(T) < demos.lengths[:, None]  # (B, T): s_t exists
+        if B == 1:
+            return y[0], observed[0], valid[0], contextlib.nullcontext()
+        return (y.transpose(0, 1), observed.T, valid.T,  # time first
+                pyro.plate("trajectories", B, dim=-1))
 
     @staticmethod
     def stack_states(sites: dict[str, Tensor], demos: Demonstrations) -> Tensor:

@@ -289,12 +289,17 @@ def em(model: PolicyModel, demos: Demonstrations, prior: Prior | None = None, in
                                  seed, on_restart, bar, t0)
         if search == "auto" and search_affordable(model, demos, table_prior):
             best = _exhaustive(fit, model, best, max_iter)
+    return _so_far(_found(best, n_restarts), finals, seed, t0)
+
+
+def _found(best: EMResult | None, n_restarts: int) -> EMResult:
+    """``best``, or ``ImpossibleData`` when no restart found a policy that explains the data."""
     if best is None:
         raise ImpossibleData(
             f"every restart ({n_restarts}) began at a policy under which the data are "
             f"impossible and no repair was found; no deterministic policy may explain them "
             f"(inference.brute_force enumerates them on tiny problems)")
-    return _so_far(best, finals, seed, t0)
+    return best
 
 
 def search_affordable(model: PolicyModel, demos: Demonstrations, prior: Prior) -> bool:

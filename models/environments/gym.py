@@ -199,6 +199,15 @@ def _source(env: Any, u: Any, absorbing: bool) -> dict[str, Any] | None:
     return source
 
 
+def _grid_geometry(shape: tuple[int, int] | None) -> tuple[np.ndarray | None, Any]:
+    """(S, 2) float64 ``(row, col)`` coordinates and 4-neighbour edges of a grid (None, None
+    for a table without a grid)."""
+    if shape is None:
+        return None, None
+    cells = [(r, c) for r in range(shape[0]) for c in range(shape[1])]
+    return np.asarray(cells, dtype=np.float64), grid_edges(cells)
+
+
 def from_gymnasium(env: Any, *, absorbing: bool = True, **kwargs: Any) -> Environment:
     """Build an :class:`Environment` from a finite gymnasium environment's transition table.
 
@@ -245,12 +254,7 @@ def from_gymnasium(env: Any, *, absorbing: bool = True, **kwargs: Any) -> Enviro
     P, S, A = _checked_table(u)
     cls = type(u).__name__
     table = read_table(cls, P, S, A, bool(absorbing))
-    shape = _grid_shape(u, S)
-    coords = neighbors = None
-    if shape is not None:
-        cells = [(r, c) for r in range(shape[0]) for c in range(shape[1])]
-        coords = np.asarray(cells, dtype=np.float64)
-        neighbors = grid_edges(cells)
+    coords, neighbors = _grid_geometry(_grid_shape(u, S))
     names = _GYM_ACTION_NAMES.get(cls)
     if names is not None and len(names) != A:
         names = None

@@ -13,6 +13,15 @@ at import time: the worker sets the thread count before torch and numpy load.
 #: Workload names in run order; the functions are in ``bench.workloads.WORKLOAD_FUNCTIONS``.
 WORKLOADS = ("W1", "W2", "W3", "W4", "W5", "W6", "S1")
 
+#: Sections for the second stage's estimators: name -> (module run as ``python -m bench.<name>``
+#: printing Markdown, its title, the extra arguments of its ``--quick`` smoke version).
+SECTIONS = {
+    "variants": ("composed variants: the fast E-step against the same model's TraceEnum E-step",
+                 ("--repeat", "1", "--only", "mixture")),
+    "samplers": ("posterior samplers: sweep costs, mixing, effective samples per second",
+                 ("--repeat", "1", "--draws", "200", "--nuts", "30")),
+}
+
 TITLES = {
     "W1": "paper scale: 20x20 GridWorld, 50 trajectories x 100 steps (E-step and EM)",
     "W2": "long: S = 100 (10x10 GridWorld), one trajectory of 100000 steps",

@@ -19,8 +19,9 @@ import sys
 import time
 from pathlib import Path
 
-from . import WORKLOADS
+from . import SECTIONS, WORKLOADS
 from ._timing import available_cores
+from .sections import parse_sections
 
 ROOT = Path(__file__).resolve().parent.parent
 #: the packages whose versions the report names (peers included: 'not installed' when absent)
@@ -93,6 +94,7 @@ def machine_info(threads: int) -> dict:
 def write_markdown(path: Path, results: dict[str, dict], meta: dict,
                    notes: Path | None = None) -> None:
     from .report import format_markdown, markdown_table, peer_rows, peers_markdown, targets
+    from .sections import section_markdown
 
     v = meta["versions"]
     dirty = meta["dirty"]
@@ -136,6 +138,7 @@ def write_markdown(path: Path, results: dict[str, dict], meta: dict,
             lines += [format_markdown(results[name]), ""]
     if peer_rows(results):
         lines += [peers_markdown(results, meta), ""]
+    lines += [section_markdown(sec) + "\n" for sec in meta.get("sections", [])]
     if notes is not None:
         lines += [notes.read_text().rstrip(), ""]
     path.write_text("\n".join(lines).rstrip() + "\n")
@@ -156,6 +159,7 @@ def _measure(args, names: list[str], argv: list[str] | None) -> dict:
     """Run ``names`` for ``args.rounds`` rounds, each workload in a fresh worker process;
     {"meta": machine and command, "rounds": [{name: result}]} (saved after every round)."""
     from .report import format_text
+    from .sections import run_section, section_markdown
 
     command = "python -m bench " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     meta = machine_info(args.threads)
@@ -175,6 +179,10 @@ def _measure(args, names: list[str], argv: list[str] | None) -> dict:
         raw["rounds"].append(one)
         if args.save_json:
             args.save_json.write_text(json.dumps(raw))
+    for name in args.section_names:
+        print(f"-- section {name}", file=sys.stderr, flush=True)
+        meta.setdefault("sections", []).append(run_section(name, args.quick, args.timeout))
+        print(section_markdown(meta["sections"][-1]), flush=True)
     meta["load_average_end"] = os.getloadavg()
     meta["seconds"] = time.perf_counter() - start
     if args.save_json:
@@ -186,7 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--only", default=",".join(WORKLOADS),
-                    help="comma-separated workloads (default all: %(default)s)")
+                    help="comma-separated workloads ('none' for none; default all: "
+                         "%(default)s)")
     ap.add_argument("--quick", action="store_true", help="seconds-long smoke version of each")
     ap.add_argument("--repeat", type=int, default=3,
                     help="timed runs per measurement, median taken, after a warm-up "
@@ -205,8 +214,16 @@ def main(argv: list[str] | None = None) -> int:
                          "(hand-written analysis of the run)")
     ap.add_argument("--from-json", type=Path, nargs="+",
                     help="render saved raw results (several files: their rounds are merged)")
+    ap.add_argument("--sections", default=",".join(SECTIONS),
+                    help="comma-separated estimator sections run after the workloads, each "
+                         "as python -m bench.<name> ('none' for none; default: %(default)s)")
     args = ap.parse_args(argv)
-    names = [w.strip().upper() for w in args.only.split(",") if w.strip()]
+    try:
+        args.section_names = parse_sections(args.sections)
+    except ValueError as e:
+        ap.error(str(e))
+    names = [w.strip().upper() for w in args.only.split(",")
+             if w.strip() and w.strip().lower() != "none"]
     unknown = [w for w in names if w not in WORKLOADS]
     if unknown:
         ap.error(f"unknown workload(s) {unknown}; choose from {list(WORKLOADS)}")

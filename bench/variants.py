@@ -64,9 +64,9 @@ def run(name: str, model, repeat: int) -> dict:
     t_slow = _median_seconds(lambda: model.statistics(demos, policy, engine="enum"), repeat)
     return {"model": name, "hidden states": model.n_hidden, "fast s": t_fast,
             "TraceEnum s": t_slow, "speed-up": t_slow / t_fast,
-            "|dQ|": float((fast.q[finite] - slow.q[finite]).abs().max()),
-            "|dC|": float((fast.action_counts - slow.action_counts).abs().max()),
-            "|dll|/|ll|": abs(fast.log_likelihood - slow.log_likelihood)
+            "max abs dQ": float((fast.q[finite] - slow.q[finite]).abs().max()),
+            "max abs dC": float((fast.action_counts - slow.action_counts).abs().max()),
+            "rel. diff. log-lik": abs(fast.log_likelihood - slow.log_likelihood)
             / abs(fast.log_likelihood)}
 
 
@@ -82,13 +82,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.only:
         chosen = {k: v for k, v in chosen.items() if k in args.only.split(",")}
     print(f"{HEIGHT}x{WIDTH} grid, {N_TRAJECTORIES} trajectories x {LENGTH} steps, "
-          f"{args.threads} thread(s), median of {args.repeat}")
-    rows = []
-    for name, model in chosen.items():
-        row = run(name, model, args.repeat)
-        rows.append(row)
-        print("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
-                        for k, v in row.items()), flush=True)
+          f"{args.threads} thread(s), median of {args.repeat} (target: speed-up >= 100x, "
+          "identical statistics)\n")
+    rows = [run(name, model, args.repeat) for name, model in chosen.items()]
+    keys = list(rows[0]) if rows else []
+    print("| " + " | ".join(keys) + " |\n|" + "---|" * len(keys))
+    for row in rows:
+        print("| " + " | ".join(f"{v:.3g}" if isinstance(v, float) else str(v)
+                                for v in row.values()) + " |", flush=True)
     return rows
 
 

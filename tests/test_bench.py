@@ -98,3 +98,18 @@ def test_a_missing_peer_is_skipped_with_a_note():
     assert case["peers"] == []
     assert r.data["skipped"] == [
         "absent peer: no_such_package_q7 not installed (pip install '.[bench-peers]')"]
+
+
+def test_sections_parse_and_a_failed_section_is_reported_not_hidden():
+    from bench.sections import parse_sections, section_markdown
+
+    assert parse_sections("variants, samplers") == ["variants", "samplers"]
+    assert parse_sections("none") == []
+    with pytest.raises(ValueError, match="unknown section"):
+        parse_sections("variants,nope")
+    text = section_markdown({"name": "variants", "command": "python -m bench.variants",
+                             "error": "exit 1\nTraceback: boom"})
+    assert "Not measured" in text and "boom" in text
+    ok = section_markdown({"name": "samplers", "command": "python -m bench.samplers",
+                           "seconds": 3.0, "markdown": "| a |\n|---|\n| 1 |"})
+    assert ok.startswith("## posterior samplers") and "(3 s)" in ok and ok.endswith("| 1 |")

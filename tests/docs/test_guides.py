@@ -37,14 +37,14 @@ def blocks(text: str) -> list[tuple[str, str]]:
     return out
 
 
-def script(text: str) -> str:
+def script(text: str, bash: bool = True) -> str:
     """One Python script that runs a guide's ``python`` blocks and, in place, its ``bash``
-    blocks (failing on the first failing command)."""
+    blocks (failing on the first failing command; ``bash=False``: Python blocks only)."""
     parts = ["import subprocess as _subprocess"]
     for lang, code in blocks(text):
         if lang == "python":
             parts.append(code)
-        elif lang == "bash":
+        elif lang == "bash" and bash:
             parts.append(f"_subprocess.run(['bash', '-euo', 'pipefail', '-c', {code!r}], "
                          f"check=True)")
     return "\n".join(parts)
@@ -67,7 +67,11 @@ def runnable(path: Path) -> bool:
     return any(lang in ("python", "bash") for lang, _ in blocks(path.read_text(encoding="utf-8")))
 
 
-PAGES = GUIDES + sorted(p for p in DOCS.rglob("*.md") if p not in GUIDES and runnable(p))
+#: The README's Python blocks run too (its bash blocks set up a machine, which the test run
+#: has already done).
+README = ROOT / "README.md"
+PAGES = GUIDES + sorted(p for p in DOCS.rglob("*.md") if p not in GUIDES and runnable(p)) + [
+    README]
 
 
 def test_every_guide_has_code_to_run():
@@ -76,10 +80,10 @@ def test_every_guide_has_code_to_run():
     assert not empty, f"how-to guides without a python or bash block: {empty}"
 
 
-@pytest.mark.parametrize("page", PAGES, ids=[p.relative_to(DOCS).as_posix() for p in PAGES])
+@pytest.mark.parametrize("page", PAGES, ids=[p.relative_to(ROOT).as_posix() for p in PAGES])
 def test_page_code_runs(page: Path, tmp_path: Path):
     guide = page.relative_to(ROOT)
-    code = script(page.read_text(encoding="utf-8"))
+    code = script(page.read_text(encoding="utf-8"), bash=page != README)
     (tmp_path / "guide.py").write_text(code, encoding="utf-8")
     env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
                MPLBACKEND="Agg")

@@ -109,9 +109,26 @@ def marginals(model_fn: Callable, *args, max_plate_nesting: int | None = None,
         {site name: probabilities} with the site's batch shape (e.g. (B,) for a plate over
         trajectories) plus a last axis over the site's values.
     """
+    prior = _run(poutine.trace(model_fn).get_trace, *args, **kwargs)
+    names = _enumerated_names(prior)
+    # A site with one value has marginal 1; Pyro cannot enumerate it (its size-1 dimension
+    # broadcasts away), so it is fixed at that value, which leaves every other marginal as is.
+    single = {name: torch.zeros_like(prior.nodes[name]["value"]) for name in names
+              if _n_values(prior.nodes[name]["fn"]) == 1}
     elbo = _elbo(model_fn, args, kwargs, max_plate_nesting)
-    dists = _run(elbo.compute_marginals, model_fn, _empty_guide, *args, **kwargs)
-    return OrderedDict((name, d.probs.detach()) for name, d in dists.items())
+    dists = _run(elbo.compute_marginals, poutine.condition(model_fn, data=single), _empty_guide,
+                 *args, **kwargs) if len(single) < len(names) else {}
+    return OrderedDict((name, dists[name].probs.detach() if name not in single else
+                        torch.ones(*single[name].shape, 1, dtype=torch.float64))
+                       for name in names)
+
+
+def _n_values(fn) -> int | None:
+    """The number of values of an enumerable distribution (None when it cannot say)."""
+    try:
+        return int(fn.enumerate_support(expand=False).shape[0])
+    except (NotImplementedError, AttributeError):
+        return None
 
 
 def _discrete(model_fn: Callable, temperature: int, args, kwargs,

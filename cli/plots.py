@@ -1,4 +1,5 @@
-"""Policy maps: an arrow per cell for the chosen action, true and recovered side by side."""
+"""Policy maps: an arrow per cell for the chosen action, true and recovered side by side; maps
+of action probabilities (posterior marginals, stochastic tables)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ from models.environments import Environment, GridWorld
 from pgm.errors import ModelError
 from pgm.files import atomic_write
 
-__all__ = ["ARROWS", "PLOT_MAX_CELLS", "check_plottable", "plot_policies"]
+__all__ = ["ARROWS", "PLOT_MAX_CELLS", "check_marginals_plottable", "check_plottable",
+           "plot_marginals", "plot_policies"]
 
 #: Most grid cells (walls included) a policy map draws: two 50 x 50 panels took 25 s and 0.5 GB
 #: (two 100 x 100 ones 104 s and 0.9 GB) on a 2-core machine; matplotlib draws cell by cell.
@@ -156,46 +158,90 @@ def plot_policies(env: Environment, true_policy, fitted_policy, visited, path,
     Returns:
         The written path.
     """
+    path = Path(path)
+    fmt = path.suffix.lstrip(".").lower()
+    if fmt not in _FORMATS:
+        raise ModelError(f"cannot plot to {path.name!r}: use one of "
+                         f"{', '.join('.' + f for f in _FORMATS)}")
+    grid = _grid(env)
+    fitted = _policy_array(fitted_policy, env, "recovered")
+    true = None if true_policy is None else _policy_array(true_policy, env, "true")
+    visited = _visited_mask(visited, env)
+    if goal is not None:
+        goal = (int(goal[0]), int(goal[1]))
+    fig = _figure(grid, 1 if true is None else 2, title)
+    axes = fig.subplots(1, 1 if true is None else 2, squeeze=False)[0]
+    if true is None:
+        _draw(axes[0], env, *grid, fitted, visited, goal, None, "recovered policy")
+    else:
+        wrong = fitted != true
+        score = f"{int((~wrong).sum())}/{env.n_states} correct"
+        if visited is not None and visited.any():
+            score += f", {int((~wrong & visited).sum())}/{int(visited.sum())} visited"
+        _draw(axes[0], env, *grid, true, visited, goal, None, "true policy")
+        _draw(axes[1], env, *grid, fitted, visited, goal, wrong,
+              f"recovered policy ({score})")
+    _legend(fig, bool(grid[3]), visited is not None, goal is not None, true is not None)
+    if title:
+        fig.suptitle(title, fontsize=10, color="#404040")
+    atomic_write(path, lambda f: fig.savefig(f, format=fmt, dpi=150))
+    return path
+
+
+def _visited_mask(visited, env: Environment) -> np.ndarray | None:
+    """``visited`` as an (S,) bool array (None stays None); ModelError for the wrong length."""
+    if visited is None:
+        return None
+    visited = np.asarray(torch.as_tensor(visited).bool().reshape(-1))
+    if visited.shape != (env.n_states,):
+        raise ModelError(f"visited has {visited.size} entries for {env.n_states} states")
+    return visited
+
+
+def _figure(grid, panels: int, title: str | None):
+    """An empty Figure on the Agg canvas (no pyplot: no global backend state, nothing to
+    close), sized for ``panels`` maps of the ``grid`` from :func:`_grid`."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
+    _, height, width, _ = grid
+    cell = min(max(6.0 / max(height, width), 0.3), 0.65)  # inches per grid cell
+    fig_height = height * cell + 1.3 + (0.3 if title else 0.0)
+    fig = Figure(figsize=(panels * (max(width * cell, 2.6) + 0.5), fig_height),
+                 layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def check_marginals_plottable(env: Environment) -> None:
+    """ModelError, before any work, when :func:`plot_marginals` could not draw ``env``: a grid
+    above PLOT_MAX_CELLS cells, or more than PLOT_MAX_CELLS states in a heat map."""
+    if isinstance(env, GridWorld):
+        check_plottable(env)
+    elif env.n_states > PLOT_MAX_CELLS:
+        raise ModelError(f"a heat map of {env.n_states} states has more than PLOT_MAX_CELLS = "
+                         f"{PLOT_MAX_CELLS} rows; plot a smaller model")
+
+
+def plot_marginals(env: Environment, marginals, path, title: str = "P(action | data)") -> Path:
+    """Draw (S, A) action probabilities to ``path`` (.png/.svg/.pdf, written atomically).
+
+    On a GridWorld one arrow per action and cell, its length the probability
+    (:func:`inference.samplers.plot_action_marginals`); otherwise a states x actions heat map.
+    """
+    from inference.samplers import plot_action_marginals
 
     path = Path(path)
     fmt = path.suffix.lstrip(".").lower()
     if fmt not in _FORMATS:
         raise ModelError(f"cannot plot to {path.name!r}: use one of "
                          f"{', '.join('.' + f for f in _FORMATS)}")
-    cells, height, width, walls = _grid(env)
-    fitted = _policy_array(fitted_policy, env, "recovered")
-    true = None if true_policy is None else _policy_array(true_policy, env, "true")
-    if visited is not None:
-        visited = np.asarray(torch.as_tensor(visited).bool().reshape(-1))
-        if visited.shape != (env.n_states,):
-            raise ModelError(f"visited has {visited.size} entries for {env.n_states} states")
-    if goal is not None:
-        goal = (int(goal[0]), int(goal[1]))
-
-    panels = 1 if true is None else 2
-    cell = min(max(6.0 / max(height, width), 0.3), 0.65)  # inches per grid cell
-    # a Figure with the Agg canvas, not pyplot: no global backend state, nothing to close
-    fig_height = height * cell + 1.3 + (0.3 if title else 0.0)
-    fig = Figure(figsize=(panels * (max(width * cell, 2.6) + 0.5), fig_height),
-                 layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(1, panels, squeeze=False)[0]
-    if true is None:
-        _draw(axes[0], env, cells, height, width, walls, fitted, visited, goal, None,
-              "recovered policy")
+    check_marginals_plottable(env)
+    if isinstance(env, GridWorld):
+        fig = _figure(_grid(env), 1, None)
     else:
-        wrong = fitted != true
-        score = f"{int((~wrong).sum())}/{env.n_states} correct"
-        if visited is not None and visited.any():
-            score += f", {int((~wrong & visited).sum())}/{int(visited.sum())} visited"
-        _draw(axes[0], env, cells, height, width, walls, true, visited, goal, None,
-              "true policy")
-        _draw(axes[1], env, cells, height, width, walls, fitted, visited, goal, wrong,
-              f"recovered policy ({score})")
-    _legend(fig, bool(walls), visited is not None, goal is not None, true is not None)
-    if title:
-        fig.suptitle(title, fontsize=10, color="#404040")
+        fig = _figure((None, max(4, env.n_states // 4), 6, None), 1, None)
+    ax = fig.subplots()
+    plot_action_marginals(marginals, env if isinstance(env, GridWorld) else None, ax, title)
     atomic_write(path, lambda f: fig.savefig(f, format=fmt, dpi=150))
     return path

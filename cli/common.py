@@ -13,8 +13,9 @@ import torch
 from pgm.errors import ImpossibleData, ModelError
 from pgm.files import check_output, same_file
 
-__all__ = ["PROG", "Console", "accuracies", "check_outputs", "label", "load_demos", "title",
-           "true_log_likelihood", "true_policy", "warn", "wrote"]
+__all__ = ["PROG", "Console", "accuracies", "check_outputs", "label", "load_demos",
+           "match_labels", "matched", "title", "true_log_likelihood", "true_policy", "warn",
+           "wrote"]
 
 PROG = "pgm"
 
@@ -68,21 +69,40 @@ def load_demos(path: Path):
     return Demonstrations.load(path)
 
 
-def true_policy(meta: dict, n_states: int, n_actions: int) -> torch.Tensor | None:
-    """meta["true_policy"] as an (S,) int64 tensor, or None; ModelError naming it when it is
-    not a list of ``n_states`` integer actions in ``0..n_actions-1``."""
-    policy = meta.get("true_policy")
-    if policy is None:
-        return None
-    where = "meta['true_policy']"
-    if not isinstance(policy, list) or len(policy) != n_states:
+def _actions(values, where: str, n_states: int, n_actions: int) -> list[int]:
+    """``values`` checked as a list of ``n_states`` integer actions in ``0..n_actions-1``."""
+    if not isinstance(values, list) or len(values) != n_states:
         raise ModelError(f"{where} must be a list of {n_states} integer actions (one per "
-                         f"state), got {json.dumps(policy)[:60]}")
-    for s, a in enumerate(policy):
+                         f"state), got {json.dumps(values)[:60]}")
+    for s, a in enumerate(values):
         if isinstance(a, bool) or not isinstance(a, int) or not 0 <= a < n_actions:
             raise ModelError(f"{where}[{s}] = {json.dumps(a)[:30]} is not an action of the "
                              f"model (an integer in 0..{n_actions - 1})")
-    return torch.tensor(policy, dtype=torch.long)
+    return values
+
+
+def true_policy(meta: dict, model) -> torch.Tensor | None:
+    """meta["true_policy"] as an int64 tensor of ``model.policy_shape`` ((S,), or (K, S) for a
+    model of K policies), or None; ModelError naming it when it is not a list of integer
+    actions of that shape. One (S,) policy for a model of K policies is not comparable: a
+    warning, and None."""
+    policy = meta.get("true_policy")
+    if policy is None:
+        return None
+    where, S, A = "meta['true_policy']", model.n_states, model.n_actions
+    K = getattr(model, "n_policies", 1)
+    if K == 1:
+        return torch.tensor(_actions(policy, where, S, A), dtype=torch.long)
+    if isinstance(policy, list) and len(policy) == S and \
+            not any(isinstance(row, list) for row in policy):
+        _actions(policy, where, S, A)
+        warn(f"{where} is one policy, but the model has {K}; accuracy is not reported")
+        return None
+    if not isinstance(policy, list) or len(policy) != K:
+        raise ModelError(f"{where} must be a list of {K} policies (one per policy of the "
+                         f"model), each a list of {S} actions, got {json.dumps(policy)[:60]}")
+    return torch.tensor([_actions(row, f"{where}[{k}]", S, A) for k, row in enumerate(policy)],
+                        dtype=torch.long)
 
 
 def true_log_likelihood(model, demos, policy) -> float:
@@ -97,9 +117,11 @@ def true_log_likelihood(model, demos, policy) -> float:
 
 
 def accuracies(fitted, true, visited) -> dict:
-    """Accuracy of ``fitted`` against ``true`` on all, visited and unvisited states."""
+    """Accuracy of ``fitted`` against ``true`` on all, visited and unvisited states (for K
+    policies under the best label permutation, :func:`matched`)."""
     from inference.metrics import policy_accuracy
 
+    fitted, true, visited = matched(fitted, true, visited)
     acc = {"all": policy_accuracy(fitted, true)}
     if visited is not None:
         acc["visited"] = policy_accuracy(fitted, true, visited)
@@ -107,15 +129,51 @@ def accuracies(fitted, true, visited) -> dict:
     return acc
 
 
+def matched(fitted, true, visited=None):
+    """(fitted, true, visited) comparable state by state: unchanged for (S,) tables; for (K, S)
+    tables of K policies flattened to K S entries, the fitted policies reordered by
+    :func:`match_labels` (EM recovers policies up to their labels) and the (S,) ``visited``
+    mask repeated for each policy."""
+    K = 1 if torch.as_tensor(true).dim() == 1 else len(true)
+    fitted, true = match_labels(fitted, true)
+    if visited is not None and K > 1:
+        visited = visited.repeat(K)
+    return fitted, true, visited
+
+
+#: Most policies whose label permutations :func:`match_labels` tries (8! = 40320).
+MAX_MATCHED = 8
+
+
+def match_labels(fitted, true) -> tuple[torch.Tensor, torch.Tensor]:
+    """(fitted, true) as one (K S,) (or (K S, A)) table each, the fitted policies reordered by
+    the permutation of their labels with the most states equal to the truth; (S,) tables are
+    returned as they are. ModelError above :data:`MAX_MATCHED` policies."""
+    from itertools import permutations
+
+    fitted, true = torch.as_tensor(fitted), torch.as_tensor(true)
+    if true.dim() == 1:
+        return fitted, true
+    K = true.shape[0]
+    if K > MAX_MATCHED:
+        raise ModelError(f"matching the labels of {K} policies tries {K}! orderings; at most "
+                         f"{MAX_MATCHED} policies are matched")
+    hard = fitted.argmax(-1) if fitted.is_floating_point() else fitted
+    best = max(permutations(range(K)),
+               key=lambda p: int((hard[list(p)] == true).sum()))
+    fitted = fitted[list(best)]
+    return fitted.reshape(-1, *fitted.shape[2:]), true.reshape(-1)
+
+
 def label(env) -> str:
     """A short name of an environment for messages."""
     return env.name or repr(env)
 
 
-def title(model, demos) -> str:
+def title(model, demos, method: str = "EM fit") -> str:
     """The title of a fit's summary table."""
     lengths = demos.lengths
     steps = (f"{int(lengths[0])} steps" if bool((lengths == lengths[0]).all())
              else f"{int(lengths.min())}..{int(lengths.max())} steps")
-    return (f"EM fit: {label(model.env)}, {model.n_states} states, {model.n_actions} actions, "
+    return (f"{method}: {label(model.env)}, {model.n_states} states, {model.n_actions} actions, "
             f"{len(demos)} trajectories x {steps}")

@@ -1,4 +1,4 @@
-"""The ``pgm`` command line: demo, simulate, fit and render.
+"""The ``pgm`` command line: demo, simulate, fit, sample, report and render.
 
 ``main(argv)`` returns the exit status: 0 on success; 1 for a model, data or file error (one
 line ``pgm: error: ...`` on stderr; ``--verbose`` prints the traceback instead), for lack of
@@ -7,8 +7,8 @@ usage error (an option that does not apply, contradictory options, a bad value);
 interrupted (Ctrl-C) and 143 when terminated (SIGTERM). ``pgm fit --output`` keeps the best fit
 so far on either signal. Warnings are one ``pgm: warning: ...`` line each.
 
-The commands live in :mod:`cli.simulate`, :mod:`cli.fit` and :mod:`cli.demo` (demo, render);
-argument types and caps in :mod:`cli.args`.
+The commands live in :mod:`cli.simulate`, :mod:`cli.fit`, :mod:`cli.sample`, :mod:`cli.report`
+and :mod:`cli.demo` (demo, render); argument types and caps in :mod:`cli.args`.
 """
 
 from __future__ import annotations
@@ -30,6 +30,8 @@ from .args import UsageError, bounded_int, cpu_count, join_negative_values
 from .common import PROG
 from .demo import add_demo_parser, add_render_parser, demo_layout
 from .fit import add_fit_parser
+from .report import add_report_parser
+from .sample import add_sample_parser
 from .simulate import add_simulate_parser
 
 __all__ = ["build_parser", "demo_layout", "main"]
@@ -72,7 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="show the full traceback on errors")
     parser = argparse.ArgumentParser(
         prog=PROG, description="Policy recognition: simulate demonstrations, recover the "
-        "policy behind them by EM, draw the Figure 3.1 network.",
+        "policy behind them (EM, variational Bayes, Gibbs sampling), draw the Figure 3.1 "
+        "network.",
         epilog=f"Start with `{PROG} demo`; `{PROG} COMMAND --help` for each command's options.")
     parser.add_argument("-v", "--verbose", action="store_true",
                         help="show the full traceback on errors")
@@ -85,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_demo_parser(sub, common)
     add_simulate_parser(sub, common)
     add_fit_parser(sub, common)
+    add_sample_parser(sub, common)
+    add_report_parser(sub, common)
     add_render_parser(sub, common)
     return parser
 

@@ -1,5 +1,10 @@
-"""``--prior`` options of ``pgm fit`` and ``pgm demo``: which prior, its hyperparameters, and
-whether to choose ``beta`` by cross-validation over trajectories."""
+"""``--prior`` options of ``pgm fit`` and ``pgm sample``: which prior, its hyperparameters, and
+whether to choose ``beta`` by cross-validation over trajectories.
+
+``--prior NAME`` names a prior over deterministic policies (uniform, categorical, potts, goal,
+regions, crp) or ``dirichlet[:ALPHA]``, independent Dirichlet(ALPHA) rows over a stochastic
+(S, A) policy (ALPHA > 0, default 1: stochastic maximum likelihood).
+"""
 
 from __future__ import annotations
 
@@ -7,15 +12,21 @@ import argparse
 import re
 
 from models.environments import Environment, GridWorld
-from models.priors import Categorical, GoalDirected, Potts, Uniform
+from models.priors import Categorical, Dirichlet, GoalDirected, Potts, Uniform
 from pgm.errors import ModelError
 
 from .args import UsageError, bounded_int, finite_float, probability
 
 __all__ = ["PRIORS", "add_prior_arguments", "check_prior_for_data", "check_prior_options",
-           "describe_prior", "prior_factory"]
+           "describe_prior", "prior_choice", "prior_factory"]
 
-PRIORS = ("uniform", "categorical", "potts", "goal", "regions", "crp")
+PRIORS = ("uniform", "categorical", "potts", "goal", "regions", "crp", "dirichlet")
+#: The priors over stochastic (S, A) policies.
+STOCHASTIC = ("dirichlet",)
+#: The form of each --prior value, for help and errors.
+FORMS = (*PRIORS[:-1], "dirichlet[:ALPHA]")
+#: Range of a Dirichlet concentration given on the command line.
+ALPHA_RANGE = (1e-6, 1e6)
 
 
 #: The priors each prior option applies to.
@@ -40,14 +51,41 @@ def _floats(text: str) -> list[float]:
     return values
 
 
+def prior_choice(text: str) -> tuple[str, float | None]:
+    """An argparse type for ``--prior``: (name, its ``:VALUE`` or None)."""
+    name, sep, value = text.strip().partition(":")
+    if name not in PRIORS:
+        raise argparse.ArgumentTypeError(f"unknown prior {text!r:.40}; accepted: "
+                                         f"{', '.join(FORMS)}")
+    if not sep:
+        return name, None
+    if name not in STOCHASTIC:
+        raise argparse.ArgumentTypeError(f"--prior {name} takes no ':VALUE' (only "
+                                         f"dirichlet:ALPHA does; give {name}'s options, e.g. "
+                                         f"--beta)")
+    low, high = ALPHA_RANGE
+    try:
+        alpha = finite_float(low, high)(value)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"dirichlet:ALPHA needs a concentration ALPHA in "
+                                         f"[{low:g}, {high:g}], e.g. dirichlet:1.0; got "
+                                         f"{value!r:.40}") from None
+    return name, alpha
+
+
+prior_choice.__name__ = "prior"  # argparse names the type by it in its own messages
+
+
 def add_prior_arguments(parser: argparse.ArgumentParser, default: str = "uniform") -> None:
     """Add ``--prior`` and its hyperparameters to a subcommand's parser."""
     g = parser.add_argument_group("prior over the policy (MAP-EM; uniform = maximum likelihood)")
-    g.add_argument("--prior", choices=PRIORS, default=default,
+    g.add_argument("--prior", type=prior_choice, default=(default, None), metavar="PRIOR",
                    help="uniform (ML), categorical (--action-probs), potts (smoothness, --beta), "
                         "goal (Boltzmann-rational toward --goal, or marginalised over "
                         "--goals), regions (--regions K shared controllers), crp (regions with "
-                        "an unknown number, --alpha)")
+                        "an unknown number, --alpha); dirichlet[:ALPHA] (a stochastic (S, A) "
+                        f"policy with Dirichlet(ALPHA) rows, ALPHA in [{ALPHA_RANGE[0]:g}, "
+                        f"{ALPHA_RANGE[1]:g}], default 1) (default {default})")
     g.add_argument("--beta", type=finite_float(-1e6, 1e6),
                    help="coupling (potts, regions, crp) or rationality (goal); default 1")
     g.add_argument("--cv", type=_floats, metavar="B1,B2,...",
@@ -74,7 +112,12 @@ def add_prior_arguments(parser: argparse.ArgumentParser, default: str = "uniform
 
 def check_prior_options(args) -> None:
     """UsageError for a prior option that does not apply to ``--prior`` or contradicts
-    another; then fills the defaults of the options not given."""
+    another; then fills the defaults of the options not given. Splits ``--prior`` into
+    ``args.prior`` (the name) and ``args.dirichlet_alpha`` (dirichlet's ALPHA, default 1)."""
+    if isinstance(args.prior, tuple):
+        args.prior, value = args.prior
+        args.dirichlet_alpha = (1.0 if value is None else value) \
+            if args.prior in STOCHASTIC else None
     for option, kinds in APPLIES.items():
         if getattr(args, option[2:].replace("-", "_")) is not None and args.prior not in kinds:
             raise UsageError(f"{option} does not apply to --prior {args.prior} (only to "
@@ -119,6 +162,8 @@ def prior_factory(args, env: Environment):
     kind = args.prior
     if kind == "uniform":
         return lambda beta: Uniform()
+    if kind == "dirichlet":
+        return lambda beta: Dirichlet(args.dirichlet_alpha)
     if kind == "categorical":
         if not args.action_probs:
             raise ModelError("--prior categorical needs --action-probs P1,P2,... (one per action)")
@@ -152,6 +197,8 @@ def describe_prior(args, beta: float) -> str:
         return "uniform (maximum likelihood)"
     if args.prior == "categorical":
         return f"categorical {args.action_probs}"
+    if args.prior == "dirichlet":
+        return f"dirichlet (alpha={args.dirichlet_alpha:g}; a stochastic (S, A) policy)"
     extra = {"potts": f"beta={beta:g}, {args.solver}",
              "goal": f"beta={beta:g}, goal {args.goals or args.goal}",
              "regions": f"K={args.regions}, beta={beta:g}, eps={args.epsilon:g}",

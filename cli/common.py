@@ -3,8 +3,11 @@ policy of simulated data, titles and accuracy columns."""
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -13,7 +16,8 @@ import torch
 from pgm.errors import ImpossibleData, ModelError
 from pgm.files import check_output, same_file
 
-__all__ = ["PROG", "Console", "accuracies", "check_outputs", "label", "load_demos",
+__all__ = ["PROG", "Console", "accuracies", "add_import_argument", "check_outputs",
+           "import_modules", "label", "load_demos",
            "match_labels", "matched", "title", "true_log_likelihood", "true_policy", "warn",
            "wrote"]
 
@@ -58,6 +62,63 @@ def wrote(path: str | os.PathLike) -> str:
     if path.is_symlink():
         return f"wrote {path} (a symbolic link: its target {path.resolve()} was written)"
     return f"wrote {path}"
+
+
+def add_import_argument(parser) -> None:
+    """``--import MODULE``: modules that register classes of your own (models.registry)."""
+    parser.add_argument("--import", dest="imports", action="append", metavar="MODULE",
+                        help="import this module (a dotted name on the Python path or in the "
+                             "current directory, or a .py file) first, so that the "
+                             "observation models, priors and models it registers with "
+                             "models.registry can be named by the files (repeatable)")
+
+
+_DOTTED = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*", re.ASCII)
+
+
+def _import_file(path: Path):
+    if not path.is_file():
+        raise ModelError(f"--import {path}: no such Python file")
+    name = f"pgm_import_{path.stem}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]
+        raise
+
+
+def import_modules(names) -> None:
+    """Import each ``--import`` module (named on the command line, never by a data file);
+    any failure is a ModelError naming it."""
+    for name in names or ():
+        try:
+            if name.endswith(".py"):
+                _import_file(Path(name))
+                continue
+            if not _DOTTED.fullmatch(name):
+                raise ModelError(f"--import {name!r:.60}: expected a module name such as "
+                                 f"my_sensors or a .py file")
+            if "" not in sys.path and os.getcwd() not in sys.path:
+                sys.path.append(os.getcwd())  # the `pgm` script's path lacks it
+            importlib.import_module(name)
+        except ModelError:
+            raise
+        except Exception as exc:  # the user's module failed: say which and why
+            raise ModelError(f"--import {name}: {type(exc).__name__}: {exc}") from exc
+
+
+#: What the registry's message about an unregistered kind gains on the command line.
+IMPORT_HINT = ("; give the module that registers it with --import MODULE (or a .py file)")
+
+
+def with_import_hint(exc: ModelError) -> ModelError:
+    """``exc`` with :data:`IMPORT_HINT` when it names an unregistered kind."""
+    if "registered kinds" in str(exc):
+        return ModelError(f"{exc}{IMPORT_HINT}")
+    return exc
 
 
 def load_demos(path: Path):

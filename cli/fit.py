@@ -27,7 +27,7 @@ from pgm.errors import ModelError
 
 from . import priors, report
 from .args import MAX_RESTARTS, UsageError, bounded_int, seed
-from .common import PROG, Console, accuracies, title, wrote
+from .common import PROG, Console, accuracies, add_import_argument, title, wrote
 from .job import PLOT_SUFFIXES, Job, prepare
 from .sample import SAMPLING_OPTIONS, add_sampling_arguments, check_sampling_options
 
@@ -260,6 +260,7 @@ def add_fit_parser(sub, common) -> argparse.ArgumentParser:
     fit.add_argument("--output", help="write the result as JSON here (.json)")
     fit.add_argument("--plot", help="draw the recovered (and true) policy, or the action "
                                     "probabilities, here (.png/.svg/.pdf)")
+    add_import_argument(fit)
     add_sampling_arguments(fit)
     priors.add_prior_arguments(fit)
     fit.set_defaults(func=cmd_fit, check=check_fit, parser=fit)

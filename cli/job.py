@@ -13,7 +13,16 @@ import torch
 
 from pgm.errors import ModelError
 
-from .common import PROG, check_outputs, label, load_demos, true_log_likelihood, true_policy
+from .common import (
+    PROG,
+    check_outputs,
+    import_modules,
+    label,
+    load_demos,
+    true_log_likelihood,
+    true_policy,
+    with_import_hint,
+)
 
 __all__ = ["PLOT_SUFFIXES", "Job", "model_of", "prepare"]
 
@@ -64,7 +73,10 @@ def model_of(description, spec: str | None, path: Path):
         raise ModelError(f"{path} carries no model description (meta['model']), so the model "
                          f"cannot be rebuilt; write the file with `{PROG} simulate`, or save "
                          f"Demonstrations with meta={{'model': model.describe()}}")
-    model = model_from_description(description)
+    try:
+        model = model_from_description(description)
+    except ModelError as exc:
+        raise with_import_hint(exc) from exc
     if spec is None:
         return model
     try:
@@ -74,9 +86,11 @@ def model_of(description, spec: str | None, path: Path):
 
 
 def prepare(args, outputs: dict, plot_check=None) -> Job:
-    """Check ``outputs`` (option -> (path, suffixes)), load ``args.demos`` and its model
+    """Import the ``--import`` modules, check ``outputs`` (option -> (path, suffixes)), load
+    ``args.demos`` and its model
     (``args.model``: a spec or None), check the truth it carries; ``plot_check(model)`` (when
     given) raises ModelError if the plot cannot be drawn. ModelError before any long work."""
+    import_modules(getattr(args, "imports", None))
     path = Path(args.demos)
     check_outputs(outputs, inputs=(path,))
     demos = load_demos(path)

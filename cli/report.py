@@ -219,8 +219,15 @@ def _marginals(loaded):
 def cmd_report(args) -> int:
     """Print the summary of a result file (any kind) written by ``pgm fit`` or ``pgm sample``."""
     import inference
+    from pgm.errors import ModelError
 
-    loaded = inference.load(args.result)
+    from .common import import_modules, with_import_hint
+
+    import_modules(args.imports)
+    try:
+        loaded = inference.load(args.result)
+    except ModelError as exc:
+        raise with_import_hint(exc) from exc
     print_table(loaded_rows(loaded), title=f"{args.result}")
     marginals = _marginals(loaded)
     if marginals is not None:
@@ -240,5 +247,8 @@ def add_report_parser(sub, common):
     rep.add_argument("--states", type=bounded_int(1, 10**4), default=MARGINAL_ROWS,
                      help=f"states listed in the table of action probabilities (default "
                           f"{MARGINAL_ROWS})")
+    from .common import add_import_argument
+
+    add_import_argument(rep)
     rep.set_defaults(func=cmd_report, check=None, parser=rep)
     return rep

@@ -22,7 +22,7 @@ from pgm.errors import ModelError
 
 from . import priors, report
 from .args import UsageError, bounded_int, seed
-from .common import PROG, Console, accuracies, title, wrote
+from .common import PROG, Console, accuracies, add_import_argument, title, wrote
 from .job import PLOT_SUFFIXES, Job, prepare
 
 __all__ = ["MAX_CHAINS", "MAX_ENTRIES", "MAX_SAMPLES", "SAMPLERS", "SAMPLING_DEFAULTS",
@@ -204,6 +204,7 @@ def add_sample_parser(sub, common) -> argparse.ArgumentParser:
     sample.add_argument("--seed", type=seed, default=0, help="seed of the chains (default 0)")
     sample.add_argument("--output", help="write every draw here (.json, inference.save)")
     sample.add_argument("--plot", help="draw the action marginals here (.png/.svg/.pdf)")
+    add_import_argument(sample)
     add_sampling_arguments(sample)
     priors.add_prior_arguments(sample)
     sample.set_defaults(func=cmd_sample, check=check_sample, parser=sample)

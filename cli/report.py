@@ -131,7 +131,8 @@ def marginal_rows(marginals, model, limit: int = MARGINAL_ROWS) -> list[tuple[st
         ranked = [a for a in flat[i].argsort(descending=True)[:3].tolist() if flat[i, a] >= 5e-3]
         rows.append((where, ", ".join(f"{names[a]} {float(flat[i, a]):.3f}" for a in ranked)))
     sure = int((top >= 0.99).sum())
-    rows.append(("states with one action >= 0.99", f"{sure} of {len(flat)}"))
+    what = "states" if len(flat) == S else "(policy, state) pairs"
+    rows.append((f"{what} with one action >= 0.99", f"{sure} of {len(flat)}"))
     return rows
 
 

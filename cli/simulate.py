@@ -18,7 +18,7 @@ from .args import MAX_LENGTH, MAX_STEPS, MAX_TRAJECTORIES, UsageError, cell
 from .common import Console, check_outputs, label, wrote
 
 __all__ = ["ENVS", "GYM_ENVS", "OBSERVATIONS", "check_simulate", "cmd_simulate",
-           "environment", "observation", "policy_from"]
+           "environment", "observation", "policies_from", "policy_from"]
 
 GYM_ENVS = {"frozenlake": "FrozenLake", "cliffwalking": "CliffWalking", "taxi": "Taxi"}
 ENVS = ("gridworld", *GYM_ENVS)
@@ -38,6 +38,11 @@ def check_steps(trajectories: int, length: int) -> None:
 def check_simulate(args) -> None:
     """Options that do not apply: refused before any work."""
     check_steps(args.trajectories, args.length)
+    args.policy = args.policy or ["random"]
+    if len(args.policy) > 1 and args.model is None:
+        raise UsageError(f"--policy given {len(args.policy)} times; one per policy applies "
+                         f"only to a model of several policies (--model mixture:K or "
+                         f"switching:M)")
     if args.obs != "neighbor" and args.p_correct is not None:
         raise UsageError(f"--p-correct applies only to --obs neighbor, not --obs {args.obs}")
     if args.obs != "gaussian" and args.sigma is not None:
@@ -142,18 +147,46 @@ def _policy_path(spec: str) -> Path | None:
     return Path(spec) if spec.endswith(".json") else None
 
 
+def _model(args, env):
+    """The model to simulate: PolicyRecognition, or the ``--model SPEC`` variant."""
+    from models import PolicyRecognition
+    from models.variants import from_spec
+
+    obs = observation(args, env)
+    if args.model is None:
+        return PolicyRecognition(env, obs)
+    try:
+        return from_spec(args.model, env, obs)
+    except ModelError as exc:
+        raise ModelError(f"--model: {exc}") from exc
+
+
+def policies_from(specs: list[str], model, seed: int) -> tuple[torch.Tensor, dict]:
+    """The true policy table of ``model`` ((S,), or (K, S) for K policies: one ``--policy``
+    each, or a single ``random`` for K random ones with seeds ``seed + k``) and its metadata."""
+    K = getattr(model, "n_policies", 1)
+    if K == 1:
+        return policy_from(specs[0], model.env, seed)
+    if specs == ["random"]:
+        specs = ["random"] * K
+    if len(specs) != K:
+        raise ModelError(f"--model {model.describe()['kind']} has {K} policies: give --policy "
+                         f"{K} times (one per policy) or --policy random, got {len(specs)}")
+    drawn = [policy_from(spec, model.env, seed + k) for k, spec in enumerate(specs)]
+    goals = [d[1].get("goal") for d in drawn]
+    return torch.stack([d[0] for d in drawn]), ({"goals": goals} if any(goals) else {})
+
+
 def cmd_simulate(args) -> int:
     """Simulate demonstrations and save them with the model description and true policy."""
-    from models import PolicyRecognition
-
     con = Console(args.quiet)
     check_outputs({"--output": (args.output, (".npz", ".csv"))},
-                  inputs=(_policy_path(args.policy),))
+                  inputs=tuple(_policy_path(p) for p in args.policy))
     env = environment(args)
-    model = PolicyRecognition(env, observation(args, env))
-    policy, extra = policy_from(args.policy, env, args.seed)
+    model = _model(args, env)
+    policy, extra = policies_from(args.policy, model, args.seed)
     demos = model.simulate(policy, args.trajectories, args.length, seed=args.seed)
-    demos.meta.update(true_policy=policy.tolist(), policy=args.policy, **extra)
+    demos.meta.update(true_policy=policy.tolist(), policy=";".join(args.policy), **extra)
     demos.save(args.output)
     con.say(f"{wrote(args.output)}: {len(demos)} trajectories x {args.length} steps on "
             f"{label(env)} ({env.n_states} states, {env.n_actions} actions), "
@@ -163,6 +196,8 @@ def cmd_simulate(args) -> int:
 
 def add_simulate_parser(sub, common) -> argparse.ArgumentParser:
     """The ``simulate`` subcommand's parser."""
+    from models.variants import SPECS
+
     from .args import bounded_int, gym_kwarg, positive_float, probability, seed, walls
 
     sim = sub.add_parser("simulate", parents=[common], help="simulate demonstrations to a file",
@@ -185,9 +220,13 @@ def add_simulate_parser(sub, common) -> argparse.ArgumentParser:
                      help="neighbor: probability of observing the true cell (default 0.8)")
     sim.add_argument("--sigma", type=positive_float,
                      help="gaussian: noise standard deviation in cells (default 0.5)")
-    sim.add_argument("--policy", default="random", metavar="goal:R,C|random|FILE.json",
+    sim.add_argument("--policy", action="append", metavar="goal:R,C|random|FILE.json",
                      help="the agent's policy: shortest path to a goal cell (gridworld), "
-                     "a random one, or a JSON list of actions / fit.json (default random)")
+                     "a random one, or a JSON list of actions / fit.json (default random); "
+                     "with --model mixture:K or switching:M, once per policy")
+    sim.add_argument("--model", metavar="SPEC",
+                     help="simulate this variant (default the Figure 3.1 model): "
+                     + "; ".join(SPECS))
     sim.add_argument("--trajectories", type=bounded_int(1, MAX_TRAJECTORIES), default=8,
                      help=f"number of trajectories (default 8, at most {MAX_TRAJECTORIES})")
     sim.add_argument("--length", type=bounded_int(1, MAX_LENGTH), default=30,

@@ -144,4 +144,6 @@ def test_help_describes_every_new_option(cli):
     code, out, _ = cli("sample", "--help")
     assert code == 0 and "--chains" in out and "--prior" in out
     code, out, _ = cli("report", "--help")
-    assert code == 0 and "--states" in out
+    assert code == 0 and "--states" in out and "--import" in out
+    code, out, _ = cli("--help")
+    assert code == 0 and "sample" in out and "report" in out

@@ -89,3 +89,29 @@ def test_plot_of_a_model_of_several_policies_is_refused_before_the_fit(data_file
                                                                         cli):
     code, _, err = cli("fit", data_file, "--model", "mixture:2", "--plot", tmp_path / "p.png")
     assert code == 1 and "--plot" in err and not (tmp_path / "p.png").exists()
+
+
+def test_simulate_a_mixture_then_fit_it_from_the_file_alone(tmp_path, cli):
+    data, out = tmp_path / "m.npz", tmp_path / "fit.json"
+    code, _, err = cli("simulate", "--height", "3", "--width", "3", "--model", "mixture:2",
+                       "--policy", "goal:2,2", "--policy", "goal:0,0", "--trajectories", "6",
+                       "--length", "8", "--quiet", "--output", data)
+    assert code == 0, err
+    demos = Demonstrations.load(data)
+    env = GridWorld(3, 3)
+    assert demos.meta["model"]["kind"] == "mixture"
+    assert demos.meta["true_policy"] == [shortest_path_policy(env, (2, 2)).tolist(),
+                                         shortest_path_policy(env, (0, 0)).tolist()]
+    code, _, err = cli("fit", data, "--restarts", "1", "--quiet", "--output", out)
+    assert code == 0, err
+    assert load(out).model_description["kind"] == "mixture" and "accuracy" in load(out).extra
+
+
+def test_simulate_policy_counts_must_match_the_model(tmp_path, cli):
+    base = ["simulate", "--height", "3", "--width", "3", "--output", tmp_path / "x.npz"]
+    code, _, err = cli(*base, "--model", "switching:3", "--policy", "goal:2,2", "--policy",
+                       "random")
+    assert code == 1 and "give --policy 3 times" in err
+    code, _, err = cli(*base, "--policy", "goal:2,2", "--policy", "random")
+    assert code == 2 and "--policy given 2 times" in err
+    assert not (tmp_path / "x.npz").exists()

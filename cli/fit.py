@@ -70,8 +70,7 @@ def check_fit(args) -> None:
         args.restarts = 1
     for key, value in DEFAULTS.items():
         if getattr(args, key) is None:
-            setattr(args, key, value[args.method] if isinstance(value, dict) and
-                    args.method in value else value)
+            setattr(args, key, value.get(args.method) if isinstance(value, dict) else value)
 
 
 def _plot_check(args):

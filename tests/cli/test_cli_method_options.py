@@ -9,6 +9,8 @@ import os
 import stat
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import inference
 
@@ -147,3 +149,12 @@ def test_help_describes_every_new_option(cli):
     assert code == 0 and "--states" in out and "--import" in out
     code, out, _ = cli("--help")
     assert code == 0 and "sample" in out and "report" in out
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.floats(1e-6, 1e6))
+def test_dirichlet_alpha_parses_back_exactly(alpha):
+    from cli.priors import prior_choice
+
+    assert prior_choice(f"dirichlet:{alpha!r}") == ("dirichlet", alpha)
+    assert prior_choice("dirichlet") == ("dirichlet", None)

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import inference
 from cli.common import match_labels
@@ -115,3 +117,21 @@ def test_simulate_policy_counts_must_match_the_model(tmp_path, cli):
     code, _, err = cli(*base, "--policy", "goal:2,2", "--policy", "random")
     assert code == 2 and "--policy given 2 times" in err
     assert not (tmp_path / "x.npz").exists()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(2, 4), st.integers(1, 5), st.integers(2, 4), st.randoms(use_true_random=False))
+def test_matched_accuracy_ignores_the_fitted_labels(K, S, A, rng):
+    """Relabelling the fitted policies never changes the matched accuracy, and a relabelled
+    truth is matched back exactly."""
+    true = torch.tensor([[rng.randrange(A) for _ in range(S)] for _ in range(K)])
+    fitted = torch.tensor([[rng.randrange(A) for _ in range(S)] for _ in range(K)])
+    order = list(range(K))
+    rng.shuffle(order)
+
+    def accuracy(f):
+        a, b = match_labels(f, true)
+        return float((a == b).double().mean())
+
+    assert accuracy(fitted[order]) == accuracy(fitted)
+    assert torch.equal(match_labels(true[order], true)[0], true.reshape(-1))

@@ -176,7 +176,7 @@ def _kind_rows(loaded) -> list[tuple[str, str]]:
                 ("EM iterations", f"{r.n_iter}" + ("" if r.converged else " (not converged)")),
                 ("restarts", f"{len(r.restarts)}")]
         if "partial" in loaded.extra:
-            rows.append(("partial", json_text(loaded.extra["partial"])))
+            rows.append(("partial", _json_text(loaded.extra["partial"])))
         return rows
     if loaded.kind == "vb":
         return [("ELBO (<= log evidence)", f"{r.elbo:.3f}"),
@@ -188,7 +188,7 @@ def _kind_rows(loaded) -> list[tuple[str, str]]:
     return []
 
 
-def json_text(value) -> str:
+def _json_text(value) -> str:
     import json
 
     return json.dumps(value)[:80]

@@ -17,8 +17,9 @@ from pgm.errors import ModelError
 
 from .args import UsageError, bounded_int, finite_float, probability
 
-__all__ = ["PRIORS", "add_prior_arguments", "check_prior_for_data", "check_prior_options",
-           "describe_prior", "prior_choice", "prior_factory"]
+__all__ = ["ALPHA_RANGE", "FORMS", "PRIORS", "STOCHASTIC", "add_prior_arguments",
+           "check_prior_for_data", "check_prior_options", "describe_prior", "prior_choice",
+           "prior_factory"]
 
 PRIORS = ("uniform", "categorical", "potts", "goal", "regions", "crp", "dirichlet")
 #: The priors over stochastic (S, A) policies.

@@ -153,7 +153,10 @@ def run_sampler(args, job: Job, prior, con: Console) -> int:
         if job.true is not None:
             extra.update(true_policy=job.true.tolist(),
                          accuracy=accuracies(samples.action_marginals, job.true, job.visited))
-        inference.save(args.output, samples, job.model, prior=prior, extra=extra)
+        if str(args.output).lower().endswith(".npz"):
+            save_npz(args.output, samples, job.model, prior, extra)
+        else:
+            inference.save(args.output, samples, job.model, prior=prior, extra=extra)
         con.say(wrote(args.output))
     if args.plot:
         from .plots import plot_marginals
@@ -162,6 +165,30 @@ def run_sampler(args, job: Job, prior, con: Console) -> int:
                        title="posterior P(action | data)")
         con.say(wrote(args.plot))
     return 0
+
+
+def save_npz(path, samples, model, prior, extra: dict) -> None:
+    """The draws as NumPy arrays for other tools: ``policies`` (C, N, *shape), ``log_likelihood``
+    and ``log_prior`` (C, N), ``action_marginals`` (*shape, A), ``posterior_mode`` (*shape) and
+    ``meta`` (a JSON string: sampler, seed, warm-up, thinning, model and prior descriptions,
+    ``extra``); written atomically. ``inference.save``'s JSON is the file ``pgm report`` and
+    ``inference.load`` read back."""
+    import json
+
+    import numpy as np
+
+    from pgm.files import atomic_write
+
+    meta = {"kind": "samples", "method": samples.method, "seed": samples.seed,
+            "warmup": samples.warmup, "thin": samples.thin, "model": model.describe(),
+            "prior": prior.describe(), "extra": extra}
+    arrays = {"policies": samples.policies.numpy(),
+              "log_likelihood": samples.log_likelihood.numpy(),
+              "log_prior": samples.log_prior.numpy(),
+              "action_marginals": samples.action_marginals.numpy(),
+              "posterior_mode": np.asarray(extra["posterior_mode"]),
+              "meta": np.asarray(json.dumps(meta))}
+    atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 def plot_check(args):
@@ -182,7 +209,8 @@ def plot_check(args):
 def cmd_sample(args) -> int:
     """Sample the posterior over the policy of a demonstrations file."""
     con = Console(args.quiet)
-    outputs = {"--output": (args.output, (".json",)), "--plot": (args.plot, PLOT_SUFFIXES)}
+    outputs = {"--output": (args.output, (".json", ".npz")),
+               "--plot": (args.plot, PLOT_SUFFIXES)}
     job = prepare(args, outputs, plot_check(args))
     prior = priors.prior_factory(args, job.model.env)(args.beta)
     return run_sampler(args, job, prior, con)
@@ -202,7 +230,8 @@ def add_sample_parser(sub, common) -> argparse.ArgumentParser:
                         help="sample this variant on the file's environment and sensor: "
                              + "; ".join(SPECS))
     sample.add_argument("--seed", type=seed, default=0, help="seed of the chains (default 0)")
-    sample.add_argument("--output", help="write every draw here (.json, inference.save)")
+    sample.add_argument("--output", help="write every draw here: .json (inference.save; read "
+                                         "back by pgm report) or .npz (NumPy arrays)")
     sample.add_argument("--plot", help="draw the action marginals here (.png/.svg/.pdf)")
     add_import_argument(sample)
     add_sampling_arguments(sample)

@@ -115,6 +115,26 @@ def test_fit_gibbs_equals_pgm_sample_and_reproduces_per_seed(tiny, tmp_path, cli
     assert code == 0 and "samples" in report and "R-hat" in report, err
 
 
+def test_sample_npz_holds_the_same_draws_as_the_json(tiny, tmp_path, cli):
+    import numpy as np
+
+    flags = ["--samples", "150", "--chains", "2", "--seed", "4", "--quiet"]
+    a, b = tmp_path / "a.json", tmp_path / "b.npz"
+    assert cli("sample", tiny, *flags, "--output", a)[0] == 0
+    assert cli("sample", tiny, *flags, "--output", b)[0] == 0
+    ref = load(a)
+    with np.load(b) as f:
+        assert np.array_equal(f["policies"], ref.policies.numpy())
+        assert np.array_equal(f["log_likelihood"], ref.log_likelihood.numpy())
+        assert np.allclose(f["action_marginals"], ref.action_marginals.numpy(), rtol=0,
+                           atol=1e-15)
+        meta = json.loads(str(f["meta"]))
+    assert meta["kind"] == "samples" and meta["seed"] == 4 and meta["prior"]["kind"]
+    assert meta["extra"]["posterior_mode"] == ref.extra["posterior_mode"]
+    code, _, err = cli("sample", tiny, *flags, "--output", tmp_path / "c.txt")
+    assert code == 1 and ".npz" in err, err  # refused before sampling, naming the suffixes
+
+
 def test_sample_dirichlet_draws_stochastic_tables(tiny, tmp_path, cli):
     out = tmp_path / "d.json"
     code, _, err = cli("sample", tiny, "--prior", "dirichlet", "--samples", "100", "--chains",

@@ -1,6 +1,8 @@
-"""``python -m pgm``: the command line (which lives in the top-level ``cli`` package, so that
-``pgm`` itself depends on neither ``models`` nor ``inference``)."""
+"""``python -m pgm``: a pointer to the command line, which lives in the top-level ``cli``
+package (``pgm`` depends on neither ``models`` nor ``inference``, nor on the app)."""
 
-from cli.main import main
+import sys
 
-raise SystemExit(main())
+print("the command line is the `pgm` console script (or `python -m cli`); e.g. `pgm --help`",
+      file=sys.stderr)
+raise SystemExit(2)

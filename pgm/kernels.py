@@ -134,16 +134,18 @@ def usable(*tensors: Tensor) -> bool:
                for t in tensors)
 
 
-def _operands(trans: Tensor | RowSparse, dtype: torch.dtype, forward: bool):
-    """(kind, mat, index, values) numpy operands of the transition matrix (module docstring)."""
+def _operands(trans, dtype: torch.dtype, forward: bool):
+    """(kind, mat, index, values) numpy operands of a transition operator (module docstring):
+    :class:`~pgm.operators.Sparse`, or a dense (S, S) / batched (B, S, S) one."""
     empty_mat = np.empty((0, 0, 0), dtype=_NUMPY[dtype])
     empty_index = np.empty((0, 0), dtype=np.int64)
     empty_values = np.empty((0, 0), dtype=_NUMPY[dtype])
-    if isinstance(trans, RowSparse):
-        return (KIND_SPARSE, empty_mat, trans.index.contiguous().numpy(),
-                trans.values.contiguous().numpy())
-    m = trans if forward else trans.transpose(-1, -2)
-    kind = KIND_BATCHED if trans.dim() == 3 else KIND_SHARED
+    values = trans.values
+    if isinstance(values, RowSparse):
+        return (KIND_SPARSE, empty_mat, values.index.contiguous().numpy(),
+                values.values.contiguous().numpy())
+    m = values if forward else values.transpose(-1, -2)
+    kind = KIND_BATCHED if values.dim() == 3 else KIND_SHARED
     mat = m.reshape(-1, *m.shape[-2:]).contiguous().numpy()
     return kind, mat, empty_index, empty_values
 
@@ -151,13 +153,13 @@ def _operands(trans: Tensor | RowSparse, dtype: torch.dtype, forward: bool):
 _NUMPY = {torch.float32: np.float32, torch.float64: np.float64}
 
 
-def forward(init: Tensor, trans: Tensor | RowSparse, emis: Tensor, lengths: Tensor,
+def forward(init: Tensor, trans, emis: Tensor, lengths: Tensor,
             store: bool = True) -> tuple[Tensor | None, Tensor]:
     """Scaled forward pass: alpha (B, T, S) (``None`` unless ``store``) and scales c (B, T).
 
     ``init`` (B, S), ``emis`` (B, T, S) and ``trans`` are the shifted, exponentiated potentials
-    of :class:`pgm.chain._Chain`; alpha_t ∝ (alpha_{t-1} @ P) * e_t, c_t its normaliser, c = 1
-    and alpha frozen past the length.
+    of :class:`pgm.potentials.Chain` (``trans`` an operator); alpha_t ∝ (alpha_{t-1} @ P) * e_t,
+    c_t its normaliser, c = 1 and alpha frozen past the length.
     """
     B, T, S = emis.shape
     alpha = torch.empty((B, T, S) if store else (0, 0, 0), dtype=emis.dtype)
@@ -167,7 +169,7 @@ def forward(init: Tensor, trans: Tensor | RowSparse, emis: Tensor, lengths: Tens
     return (alpha if store else None), scale
 
 
-def backward(trans: Tensor | RowSparse, emis: Tensor, scale: Tensor, alpha: Tensor,
+def backward(trans, emis: Tensor, scale: Tensor, alpha: Tensor,
              lengths: Tensor) -> tuple[Tensor, Tensor]:
     """Smoothed marginals gamma (B, T, S) and the pairwise weights w (B, T, S) of one pass.
 
@@ -221,43 +223,10 @@ def _evidence_pass(init, symbols, lengths, ev_index, ev_values, kind, mat, index
         alpha = np.empty(off[L], dtype=init.dtype)
         scale = np.empty(L, dtype=init.dtype)
         m = b if kind == KIND_BATCHED else 0
-        total = 0.0
-        for t in range(L):
-            y = symbols[b, t]
-            width = off[t + 1] - off[t]
-            if t > 0:  # tmp = alpha_{t-1} @ P
-                yp = symbols[b, t - 1]
-                for k in range(off[t] - off[t - 1]):
-                    a = alpha[off[t - 1] + k]
-                    if a == 0.0:
-                        continue
-                    _add_row(a, _slots(yp, ev_index, k), tmp, kind, mat, m, index, values)
-            c = 0.0
-            for k in range(width):
-                s = _slots(y, ev_index, k)
-                e = 1.0 if y < 0 else ev_values[y, k]
-                v = (init[b, s] if t == 0 else tmp[s]) * e
-                alpha[off[t] + k] = v
-                c += v
-            if t > 0:  # clear tmp
-                if kind == KIND_SPARSE:
-                    yp = symbols[b, t - 1]
-                    for k in range(off[t] - off[t - 1]):
-                        if alpha[off[t - 1] + k] != 0.0:
-                            s = _slots(yp, ev_index, k)
-                            for kk in range(index.shape[1]):
-                                tmp[index[s, kk]] = 0.0
-                else:
-                    tmp[:] = 0.0
-            scale[t] = c
-            if not c >= tiny:
-                unsafe[b] = True
-                break
-            total += np.log(c)
-            inv = 1.0 / c
-            for k in range(width):
-                alpha[off[t] + k] *= inv
-        log_scale[b] = total
+        ok, log_scale[b] = _evidence_forward(init[b], symbols[b], L, off, alpha, scale, ev_index,
+                                             ev_values, kind, mat, m, index, values, tiny, tmp)
+        if not ok:
+            unsafe[b] = True
         if unsafe[b] or not want:
             continue
         # the counts only once the whole backward pass is known to stay in range
@@ -269,6 +238,55 @@ def _evidence_pass(init, symbols, lengths, ev_index, ev_values, kind, mat, index
                                init_counts)
         else:
             unsafe[b] = True
+
+
+@_jit
+def _evidence_forward(init, symbols, L, off, alpha, scale, ev_index, ev_values, kind, mat, m,
+                      index, values, tiny, tmp):
+    """One trajectory's scaled forward pass on its slots (see ``_evidence_pass``): fills alpha
+    (normalised per step) and scale; returns (False, sum of log c so far) as soon as some
+    c_t < tiny, else (True, sum_t log c_t). ``tmp`` (S,) is zero on entry and on return."""
+    total = 0.0
+    for t in range(L):
+        y = symbols[t]
+        width = off[t + 1] - off[t]
+        if t > 0:  # tmp = alpha_{t-1} @ P
+            yp = symbols[t - 1]
+            for k in range(off[t] - off[t - 1]):
+                a = alpha[off[t - 1] + k]
+                if a == 0.0:
+                    continue
+                _add_row(a, _slots(yp, ev_index, k), tmp, kind, mat, m, index, values)
+        c = 0.0
+        for k in range(width):
+            s = _slots(y, ev_index, k)
+            e = 1.0 if y < 0 else ev_values[y, k]
+            v = (init[s] if t == 0 else tmp[s]) * e
+            alpha[off[t] + k] = v
+            c += v
+        if t > 0:
+            _clear(tmp, alpha, off, t, symbols[t - 1], ev_index, kind, index)
+        scale[t] = c
+        if not c >= tiny:
+            return False, total
+        total += np.log(c)
+        inv = 1.0 / c
+        for k in range(width):
+            alpha[off[t] + k] *= inv
+    return True, total
+
+
+@_jit
+def _clear(tmp, alpha, off, t, yp, ev_index, kind, index):
+    """Zero the entries of ``tmp`` that the product from step t - 1 wrote."""
+    if kind == KIND_SPARSE:
+        for k in range(off[t] - off[t - 1]):
+            if alpha[off[t - 1] + k] != 0.0:
+                s = _slots(yp, ev_index, k)
+                for kk in range(index.shape[1]):
+                    tmp[index[s, kk]] = 0.0
+    else:
+        tmp[:] = 0.0
 
 
 @_jit
@@ -325,7 +343,7 @@ def _evidence_backward(symbols, L, off, alpha, scale, ev_index, ev_values, kind,
     return True
 
 
-def evidence_pass(init: Tensor, trans: Tensor | RowSparse, ev_index: Tensor, ev_values: Tensor,
+def evidence_pass(init: Tensor, trans, ev_index: Tensor, ev_values: Tensor,
                   symbols: Tensor, lengths: Tensor, tiny: float, counts: bool, skip: Tensor
                   ) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
     """The scaled recursions on sparse evidence (see ``_evidence_pass``).

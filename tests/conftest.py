@@ -19,13 +19,41 @@ def torch_single_thread():
     torch.set_num_threads(previous)
 
 
-@pytest.fixture(scope="module", params=["compiled", "torch"])
-def chain_loops(request):
-    """Run a module's tests twice: with pgm.chain's compiled (numba) step loops, which CPU
-    tensors use by default, and with its torch step loops, which every other device uses."""
-    import pgm.chain
+#: the pgm functions that take ``backend=``
+ENGINE_FUNCTIONS = ("forward_backward", "log_likelihood", "expected_counts", "viterbi",
+                    "sample_paths")
 
-    previous = pgm.chain.COMPILED
-    pgm.chain.COMPILED = request.param == "compiled"
-    yield request.param
-    pgm.chain.COMPILED = previous
+
+class EngineOn:
+    """``pgm`` with ``backend=name`` bound in the engine functions (everything else as is)."""
+
+    def __init__(self, name: str):
+        self.backend = name
+
+    def __getattr__(self, attr):
+        import functools
+
+        import pgm
+
+        value = getattr(pgm, attr)
+        return functools.partial(value, backend=self.backend) if attr in ENGINE_FUNCTIONS \
+            else value
+
+
+def _engine_fixture(params):
+    @pytest.fixture(scope="module", params=params)
+    def fixture(request):
+        """Run a module's tests once per backend: its global name ``pgm`` is replaced by an
+        :class:`EngineOn` that passes ``backend=`` to the engine functions (the library has
+        no global flag; calls through models and inference use ``backend="auto"``)."""
+        with pytest.MonkeyPatch.context() as patch:
+            if hasattr(request.module, "pgm"):
+                patch.setattr(request.module, "pgm", EngineOn(request.param))
+            yield request.param
+    return fixture
+
+
+#: every backend that runs everything (numba's compiled loops, torch's step loops)
+backend = _engine_fixture(["numba", "torch"])
+#: and the parallel scan, for modules of small problems
+any_backend = _engine_fixture(["numba", "torch", "scan"])

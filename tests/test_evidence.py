@@ -22,8 +22,8 @@ try:  # tests/ is a rootdir package in some layouts, a plain directory on sys.pa
 except ImportError:  # pragma: no cover
     from oracles import brute_force_chain, tiny_moves_chain
 
-#: every test runs with the compiled and with the torch step loops of pgm.chain
-pytestmark = pytest.mark.usefixtures("chain_loops")
+#: every test runs on each backend (numba, torch) through the ``pgm`` name
+pytestmark = pytest.mark.usefixtures("backend")
 
 INF = math.inf
 

@@ -12,7 +12,8 @@ import torch
 
 import inference
 import pgm
-import pgm.chain
+import pgm.logspace
+import pgm.potentials
 from inference.em import expected_counts
 from models import Demonstrations, ExactObservation, GridWorld, NeighborNoise, PolicyRecognition
 from pgm import ImpossibleData, ModelError, RowSparse
@@ -23,8 +24,8 @@ try:  # tests/ is a rootdir package in some layouts, a plain directory on sys.pa
 except ImportError:  # pragma: no cover
     from oracles import brute_force_chain, random_chain
 
-#: every test runs with the compiled and with the torch step loops of pgm.chain
-pytestmark = pytest.mark.usefixtures("chain_loops")
+#: every test runs on each backend (numba, torch) through the ``pgm`` name
+pytestmark = pytest.mark.usefixtures("backend")
 
 F64 = torch.float64
 INF = math.inf
@@ -202,8 +203,8 @@ def test_log_space_posterior_matches_brute_force(seed):
     """The renormalised log-space engine on random chains with padding and -inf entries."""
     rng = np.random.default_rng(seed)
     log_init, log_trans, log_obs, lengths = random_chain(rng, 3, 5, 3)
-    chain = pgm.chain._prepare(log_init, log_trans, log_obs, lengths)
-    post = pgm.chain._log_posterior(chain)
+    chain = pgm.potentials.prepare(log_init, log_trans, log_obs, lengths)
+    post = pgm.logspace.log_posterior(chain)
     exact = brute_force_chain(log_init, log_trans, log_obs, lengths)
     np.testing.assert_allclose(post.log_likelihood.numpy(), exact.log_likelihood, rtol=1e-9)
     np.testing.assert_allclose(post.state_marginals.numpy(), exact.state_marginals, atol=1e-10)

@@ -21,8 +21,8 @@ except ImportError:  # pragma: no cover
 
 INF = math.inf
 
-#: every test runs with the compiled and with the torch step loops of pgm.chain
-pytestmark = pytest.mark.usefixtures("chain_loops")
+#: every test runs on each backend (numba, torch) through the ``pgm`` name
+pytestmark = pytest.mark.usefixtures("backend")
 
 
 def sparse_instance(seed: int):

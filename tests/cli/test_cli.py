@@ -1,7 +1,7 @@
 """Tests of the ``pgm`` command line (:mod:`cli`): demo, simulate -> fit, render, errors.
 
 Commands run in-process through ``cli.main.main(argv)``; one subprocess checks
-``python -m pgm --help``.
+``python -m cli --help``.
 """
 
 from __future__ import annotations
@@ -213,8 +213,8 @@ def test_keyboard_interrupt_exits_130(monkeypatch, cli, tmp_path):
     assert code == 130 and err.strip() == "pgm: interrupted"
 
 
-def test_python_dash_m_pgm_help():
-    done = subprocess.run([sys.executable, "-m", "pgm", "--help"], capture_output=True,
+def test_python_dash_m_cli_help():
+    done = subprocess.run([sys.executable, "-m", "cli", "--help"], capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     for command in ("demo", "simulate", "fit", "render"):

@@ -117,7 +117,7 @@ def test_a_replaced_fit_keeps_its_mode_and_stale_temporaries_go(tmp_path, cli, d
 def test_sigterm_keeps_the_best_fit_so_far(tmp_path, data_file):
     """Regression: SIGTERM killed a fit without the message and checkpoint of Ctrl-C."""
     output = tmp_path / "fit.json"
-    job = subprocess.Popen([sys.executable, "-m", "pgm", "fit", str(data_file), "--restarts",
+    job = subprocess.Popen([sys.executable, "-m", "cli", "fit", str(data_file), "--restarts",
                             "1000", "--output", str(output), "--quiet"],
                            stderr=subprocess.PIPE, text=True)
     try:

@@ -35,8 +35,8 @@ except ImportError:  # pragma: no cover
         torch_log_forward,
     )
 
-#: every test runs with the compiled and with the torch step loops of pgm.chain
-pytestmark = pytest.mark.usefixtures("chain_loops")
+#: every test runs on each backend (numba, torch) through the ``pgm`` name
+pytestmark = pytest.mark.usefixtures("backend")
 
 F64 = torch.float64
 INF = math.inf

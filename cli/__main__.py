@@ -1,0 +1,5 @@
+"""``python -m cli``: the ``pgm`` command line (:func:`cli.main.main`)."""
+
+from cli.main import main
+
+raise SystemExit(main())

@@ -55,5 +55,5 @@ def _engine_fixture(params):
 
 #: every backend that runs everything (numba's compiled loops, torch's step loops)
 backend = _engine_fixture(["numba", "torch"])
-#: and the parallel scan, for modules of small problems
-any_backend = _engine_fixture(["numba", "torch", "scan"])
+#: and the parallel scan (slow on the long chains of some modules: run with -m slow)
+any_backend = _engine_fixture(["numba", "torch", pytest.param("scan", marks=pytest.mark.slow)])

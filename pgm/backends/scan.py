@@ -8,9 +8,11 @@ scan takes O(T S^3) work in O(log T) rounds of batched products, so on P paralle
 pass costs O(T S^3 / P + S^3 log T): it pays for long T with small S on a GPU. The products
 are exact log-sum-exps, so structural zeros (-inf entries) stay -inf and never become NaN;
 steps past a trajectory's length are the log identity (0 on the diagonal, -inf elsewhere).
-The results are the scaled quantities of :mod:`pgm.backends` (c_t = exp(Z_t - Z_{t-1}) with
-Z_t = logsumexp log alpha_t), so the underflow checks and the log-space fallback apply as
-for the sequential backends.
+Every partial product is renormalised (maximum entry 0, its log scale carried apart), and
+the step normalisers c_t and pairwise weights come from one local step on the scanned
+messages, so round-off stays at the sequential recursions' level (not eps |log p(y)|). The
+results are the scaled quantities of :mod:`pgm.backends`, so the underflow checks and the
+log-space fallback apply as for the sequential backends.
 """
 
 from __future__ import annotations
@@ -32,33 +34,53 @@ def log_matmul(a: Tensor, b: Tensor) -> Tensor:
     lead = a.shape[:-2]
     S = a.shape[-1]
     a, b = a.reshape(-1, S, S), b.reshape(-1, S, S)
+    if len(a) == 0:
+        return a.reshape(*lead, S, S)
     step = max(1, _CHUNK_TERMS // (S ** 3))
     out = [torch.logsumexp(a[i:i + step, :, :, None] + b[i:i + step, None, :, :], dim=-2)
            for i in range(0, len(a), step)]
     return torch.cat(out).reshape(*lead, S, S)
 
 
-def log_scan(elems: Tensor, reverse: bool = False) -> Tensor:
+def log_scan(elems: Tensor, reverse: bool = False) -> tuple[Tensor, Tensor]:
     """Inclusive scan of (B, N, S, S) log-matrices along N under :func:`log_matmul`:
-    out[:, n] = elems[:, 0] (x) ... (x) elems[:, n] (``reverse``: elems[:, n] (x) ... (x)
-    elems[:, N - 1])."""
+    prefix n = elems[:, 0] (x) ... (x) elems[:, n] (``reverse``: elems[:, n] (x) ... (x)
+    elems[:, N - 1]), returned as (normalised (B, N, S, S) with maximum entry 0, its log scale
+    (B, N)): keeping every partial product O(1) keeps its round-off relative to itself (eps
+    log N) rather than to the running log-likelihood (eps |log p(y)|)."""
+    zero = elems.new_zeros(elems.shape[:2])
     if reverse:
-        return _scan(elems.flip(1), lambda x, y: log_matmul(y, x)).flip(1)
-    return _scan(elems, log_matmul)
+        mats, logs = _scan(elems.flip(1), zero, lambda x, y: log_matmul(y, x))
+        return mats.flip(1), logs.flip(1)
+    return _scan(elems, zero, log_matmul)
 
 
-def _scan(elems: Tensor, op) -> Tensor:
-    """Odd-even associative scan along axis 1 (O(N) applications of ``op``)."""
+def _normalised(m: Tensor) -> tuple[Tensor, Tensor]:
+    top = m.amax(dim=(-2, -1))
+    top = torch.where(torch.isfinite(top), top, torch.zeros_like(top))
+    return m - top[..., None, None], top
+
+
+def _scan(elems: Tensor, logs: Tensor, op) -> tuple[Tensor, Tensor]:
+    """Odd-even associative scan along axis 1 (O(N) applications of ``op``) of (matrix, log
+    scale) pairs, each product renormalised."""
     n = elems.shape[1]
     if n < 2:
-        return elems
-    odd = _scan(op(elems[:, 0:n - 1:2], elems[:, 1::2]), op)  # prefixes ending at 1, 3, 5...
-    even = op(odd[:, :(n - 1) // 2], elems[:, 2::2])  # prefixes ending at 2, 4, ...
-    out = torch.empty_like(elems)
-    out[:, 0] = elems[:, 0]
-    out[:, 1::2] = odd
-    out[:, 2::2] = even
-    return out
+        return elems, logs
+
+    def combine(j: slice, m: Tensor, lm: Tensor) -> tuple[Tensor, Tensor]:
+        prod, top = _normalised(op(m, elems[:, j]))
+        return prod, lm + logs[:, j] + top
+
+    pairs = combine(slice(1, None, 2), elems[:, 0:n - 1:2], logs[:, 0:n - 1:2])
+    odd, odd_logs = _scan(*pairs, op)  # prefixes ending at 1, 3, 5, ...
+    k = (n - 1) // 2
+    even, even_logs = combine(slice(2, None, 2), odd[:, :k], odd_logs[:, :k])
+    out, out_logs = torch.empty_like(elems), torch.empty_like(logs)
+    out[:, 0], out_logs[:, 0] = elems[:, 0], logs[:, 0]
+    out[:, 1::2], out_logs[:, 1::2] = odd, odd_logs
+    out[:, 2::2], out_logs[:, 2::2] = even, even_logs
+    return out, out_logs
 
 
 def _moves(chain) -> Tensor:
@@ -89,14 +111,17 @@ class ScanBackend:
         B, T, S = chain.shape
         first = (chain.log_init - chain.init_shift[:, None] + chain.log_obs[:, 0]
                  - chain.emis_shift[:, :1])
+        log_c0 = torch.logsumexp(first, -1)
         if T == 1:
-            log_alpha = first[:, None]
-        else:
-            elems = torch.cat([first[:, None, None, :].expand(B, 1, S, S), _moves(chain)], 1)
-            log_alpha = log_scan(elems)[:, :, 0, :]
-        z = torch.logsumexp(log_alpha, -1)  # (B, T) log of the running normaliser
-        log_c = torch.cat([z[:, :1], z[:, 1:] - z[:, :-1]], 1)
-        return torch.exp(log_alpha - z[..., None]), torch.exp(log_c)
+            return torch.exp(first - log_c0[:, None])[:, None], torch.exp(log_c0)[:, None]
+        moves = _moves(chain)
+        elems = torch.cat([first[:, None, None, :].expand(B, 1, S, S), moves], 1)
+        rows = log_scan(elems)[0][:, :, 0, :]  # log alpha_t up to a constant per t
+        log_alpha = torch.log_softmax(rows, -1)
+        # c_t from one local step: log sum_j sum_i alpha_{t-1}[i] exp(M_{t-1}[i, j])
+        pred = torch.logsumexp(log_alpha[:, :-1, :, None] + moves, -2)
+        log_c = torch.where(chain.mask[:, 1:], torch.logsumexp(pred, -1), 0.0)
+        return torch.exp(log_alpha), torch.exp(torch.cat([log_c0[:, None], log_c], 1))
 
     @staticmethod
     def smooth(chain, alpha: Tensor, scale: Tensor) -> tuple[Tensor, Tensor]:
@@ -104,14 +129,17 @@ class ScanBackend:
         mask = chain.mask[..., None]
         if T == 1:
             return alpha * mask, alpha.new_zeros(B, 0, S)
-        suffix = log_scan(_moves(chain), reverse=True)  # (B, T - 1, S, S) from move t on
+        moves = _moves(chain)
+        suffix = log_scan(moves, reverse=True)[0]  # (B, T - 1, S, S) from move t on
+        # log beta_t up to a constant per t (zero from a trajectory's last step on)
         log_beta = torch.cat([torch.logsumexp(suffix, -1), alpha.new_zeros(B, 1, S)], 1)
-        z = scale.log().cumsum(-1)  # Z_t
-        z_end = z.gather(1, (chain.lengths - 1)[:, None])  # Z_{L-1}
-        gamma = torch.where(mask, torch.exp(alpha.log() + log_beta - (z_end - z)[..., None]),
-                            0.0)
+        log_alpha = alpha.log()
+        gamma = torch.where(mask, torch.softmax(log_alpha + log_beta, -1), 0.0)
+        # w_t = e_t beta_t, scaled so that the pair weights alpha_{t-1} P w_t sum to one
+        pred = torch.logsumexp(log_alpha[:, :-1, :, None] + moves, -2) + log_beta[:, 1:]
         log_e = (chain.log_obs - chain.emis_shift[..., None])[:, 1:]
-        w = torch.exp(log_e + log_beta[:, 1:] - (z_end - z[:, :-1])[..., None])
+        norm = torch.logsumexp(pred, -1, keepdim=True)
+        w = torch.exp(log_e + log_beta[:, 1:] - norm)
         return gamma, torch.where(mask[:, 1:], w, 0.0)
 
 

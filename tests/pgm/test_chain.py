@@ -35,8 +35,8 @@ except ImportError:  # pragma: no cover
         torch_log_forward,
     )
 
-#: every test runs on each backend (numba, torch) through the ``pgm`` name
-pytestmark = pytest.mark.usefixtures("backend")
+#: every test runs on each backend (numba, torch, scan) through the ``pgm`` name
+pytestmark = pytest.mark.usefixtures("any_backend")
 
 F64 = torch.float64
 INF = math.inf

@@ -41,13 +41,10 @@ from .sites import observe
 __all__ = ["Potentials", "PolicyRecognition", "model_from_description"]
 
 _ENUM = {"enumerate": "parallel"}
-#: The fast engine uses the successor table when S >= SPARSE_MIN_STATES and K * SPARSE_RATIO <= S.
-SPARSE_MIN_STATES = 256
-SPARSE_RATIO = 8
-
-
-#: Sparse evidence is used when each observation allows at most S / this many states.
-SPARSE_EVIDENCE_DIVISOR = 8
+#: The engine's representation rules (:mod:`pgm.select`), kept here as aliases.
+SPARSE_MIN_STATES = pgm.select.SPARSE_MIN_STATES
+SPARSE_RATIO = pgm.select.SPARSE_RATIO
+SPARSE_EVIDENCE_DIVISOR = pgm.select.SPARSE_EVIDENCE_DIVISOR
 
 
 class Potentials(NamedTuple):
@@ -113,11 +110,10 @@ class PolicyRecognition(ChainModel):
     def sparse(self) -> bool:
         """Whether the fast engine runs on the successor table (row-sparse transitions).
 
-        It pays when states have few successors compared with the state count:
-        ``S >= SPARSE_MIN_STATES`` and ``K * SPARSE_RATIO <= S``.
+        It pays when states have few successors compared with the state count
+        (:func:`pgm.choose_transitions`).
         """
-        S, K = self.n_states, self.env.max_successors
-        return S >= SPARSE_MIN_STATES and K * SPARSE_RATIO <= S
+        return pgm.choose_transitions(self.n_states, self.env.max_successors) == "row_sparse"
 
     def chain_log_transitions(self, policy) -> Tensor | pgm.RowSparse:
         """log P_pi for the fast engine: dense (S, S), or a :class:`pgm.RowSparse` on the
@@ -148,12 +144,10 @@ class PolicyRecognition(ChainModel):
     def sparse_evidence(self, demos: Demonstrations) -> pgm.SparseEvidence | None:
         """The observation log-likelihoods as :class:`pgm.SparseEvidence` (the padded symbols
         and the states each symbol allows) when the observation model is discrete and no symbol
-        allows more than S / 8 states; ``None`` otherwise (use observation_log_likelihood)."""
-        table = self.observation.symbol_table(max(1, self.n_states // SPARSE_EVIDENCE_DIVISOR))
-        if table is None:
-            return None
+        allows more than S / 8 states (:func:`pgm.choose_evidence`); ``None`` otherwise (use
+        observation_log_likelihood)."""
         self.check(demos)
-        return pgm.SparseEvidence(*table, demos.padded(), self.n_states)
+        return pgm.choose_evidence(self.n_states, self.observation.symbol_table, demos.padded())
 
     def potentials(self, demos: Demonstrations, policy) -> Potentials:
         """Chain potentials of the marginal state chain under ``policy``."""

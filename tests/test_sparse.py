@@ -143,8 +143,8 @@ def test_sparse_and_dense_models_give_the_same_fit(monkeypatch):
     demos = model.simulate(policy, 4, 15, seed=3)
     assert not model.sparse
     dense = inference.em(model, demos, seed=0, polish=False)
-    monkeypatch.setattr("models.recognition.SPARSE_MIN_STATES", 1)
-    monkeypatch.setattr("models.recognition.SPARSE_RATIO", 1)
+    monkeypatch.setattr("pgm.select.SPARSE_MIN_STATES", 1)
+    monkeypatch.setattr("pgm.select.SPARSE_RATIO", 1)
     assert model.sparse
     assert isinstance(model.potentials(demos, policy).log_trans, RowSparse)
     sparse = inference.em(model, demos, seed=0, polish=False)

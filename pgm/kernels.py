@@ -27,7 +27,7 @@ from torch import Tensor
 
 from .sparse import RowSparse
 
-__all__ = ["usable", "forward", "backward", "evidence_pass"]
+__all__ = ["usable", "forward", "backward", "evidence_pass", "warm_up"]
 
 KIND_SHARED, KIND_BATCHED, KIND_SPARSE = 0, 1, 2
 
@@ -376,3 +376,23 @@ def evidence_pass(init: Tensor, trans, ev_index: Tensor, ev_values: Tensor,
                    torch.finfo(dtype).max / S, n.numpy(), n0.numpy(), log_scale.numpy(),
                    unsafe.numpy())
     return log_scale, unsafe, (n if counts else None), (n0 if counts else None)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's on-disk cache, ``cache=True``) every kernel for float32 and
+    float64, on a 2-state chain: ``scripts/setup.sh`` runs it once, so that the first call of
+    a fresh install does not wait ~10 s for the compiler."""
+    from .operators import Dense, Sparse
+
+    for dtype in (torch.float32, torch.float64):
+        init = torch.full((1, 2), 0.5, dtype=dtype)
+        emis = torch.ones(1, 3, 2, dtype=dtype)
+        lengths = torch.tensor([3])
+        dense = Dense(torch.full((2, 2), 0.5, dtype=dtype))
+        sparse = Sparse(RowSparse(torch.tensor([[0], [1]]), torch.ones(2, 1, dtype=dtype)))
+        for trans in (dense, sparse):
+            alpha, scale = forward(init, trans, emis, lengths)
+            backward(trans, emis, scale, alpha, lengths)
+            evidence_pass(init, trans, torch.tensor([[0], [1]]), torch.ones(2, 1, dtype=dtype),
+                          torch.tensor([[0, -1, 1]]), lengths, 1e-30, True,
+                          torch.zeros(1, dtype=torch.bool))

@@ -22,6 +22,8 @@ fi
 # shellcheck disable=SC2086
 "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check ${TORCH_PIP_ARGS:-} "$TORCH_SPEC"
 "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e ".[${EXTRAS}]"
+# compile the engine's numba kernels now (cached on disk), not on the first log-likelihood
+"$VENV/bin/python" -c "import pgm.kernels; pgm.kernels.warm_up()"
 if ! command -v dot >/dev/null 2>&1; then
     echo "note: Graphviz's 'dot' is not installed; 'pgm render' to PNG/SVG and the rendering" \
          "tests need it (Debian/Ubuntu: apt-get install graphviz)" >&2

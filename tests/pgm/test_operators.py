@@ -196,3 +196,10 @@ def test_choose_transitions_and_evidence():
     dense = torch.zeros(1, 3, 16)
     assert pgm.choose_evidence(16, lambda k: None, symbols, dense=lambda: dense) is dense
     assert pgm.choose_evidence(16, lambda k: None, symbols) is None
+
+
+def test_kernel_warm_up_runs():
+    """scripts/setup.sh calls it: every kernel on valid tiny inputs (float32 and float64)."""
+    import pgm.kernels
+
+    assert pgm.kernels.warm_up() is None

@@ -203,3 +203,19 @@ def test_kernel_warm_up_runs():
     import pgm.kernels
 
     assert pgm.kernels.warm_up() is None
+
+
+@pytest.mark.parametrize("backend", ["torch", "scan"])
+def test_time_varying_through_the_log_space_fallback(backend):
+    """A move potential 800 nats below its matrix's maximum and evidence 900 nats apart send
+    trajectories to the log-space path; it must still match brute force."""
+    log_init, log_trans, log_obs, lengths = _time_varying(1, 3, 5, 3, True, zeros=True)
+    log_trans, log_obs = log_trans.clone(), log_obs.clone()
+    log_trans[0, 1, 0, 1] = -800.0
+    log_obs[1, 2] = torch.tensor([-900.0, 0.0, -950.0])
+    ll, marg, counts, _, _ = _enumerate(log_init, log_trans, log_obs, lengths)
+    post = pgm.forward_backward(log_init, TimeVarying(log_trans), log_obs, lengths,
+                                backend=backend)
+    np.testing.assert_allclose(post.log_likelihood.numpy(), ll, rtol=TOL)
+    np.testing.assert_allclose(post.state_marginals.numpy(), marg, atol=TOL)
+    np.testing.assert_allclose(post.transition_counts.numpy()[:4], counts, atol=TOL)

@@ -3,8 +3,9 @@
 The support form keeps, for each step ``(b, t)``, only the states the observation allows:
 ``sup[b, t, w]`` (-1 past the last one) with scaled evidence ``ev[b, t, w] = p(y_bt | s) /
 max_s p(y_bt | s)``; transitions come from the environment's successor table ``idx`` (S, K)
-and ``succ[a, s, k] = p(idx[s, k] | s, a)``. A step of the forward recursion costs O(W K),
-with a dense (S,) scratch vector that is zero between calls.
+and ``succ[a, s, k] = p(idx[s, k] | s, a)``, and ``slots[b, t, w, k]`` (:func:`successor_slots`)
+is the slot of ``idx[sup[b, t, w], k]`` among the states allowed at ``t + 1`` (-1: not allowed
+there). A step of the forward recursion costs O(W K), all in the slots of the step.
 
 Messages (float64): ``alpha[b, t]`` the normalised filter p(s_t | y_1..t), ``logc[b, t]`` its log
 normaliser (so ``log p(y_b) = sum_t logc[b, t] + shift[b]``), ``beta[b, t]`` the backward
@@ -54,11 +55,39 @@ def _prob(rows, idx, i, j):
     return p
 
 
+@_jit
+def successor_slots(sup, lengths, idx, slots):
+    """Fill ``slots`` (B, T, W, K), -1 initialised: ``slots[b, t, w, k]`` = the slot ``w'`` with
+    ``sup[b, t + 1, w'] == idx[sup[b, t, w], k]`` (stays -1 where that state is not allowed at
+    t + 1 or t is the last step)."""
+    B, T, W = sup.shape
+    S, K = idx.shape
+    where = np.full(S, -1, dtype=np.int64)
+    for b in range(B):
+        for t in range(lengths[b] - 1):
+            for w in range(W):
+                if sup[b, t + 1, w] < 0:
+                    break
+                where[sup[b, t + 1, w]] = w
+            for w in range(W):
+                i = sup[b, t, w]
+                if i < 0:
+                    break
+                for k in range(K):
+                    slots[b, t, w, k] = where[idx[i, k]]
+            for w in range(W):
+                if sup[b, t + 1, w] < 0:
+                    break
+                where[sup[b, t + 1, w]] = -1
+
+
 @_inline
-def _step(v, out, b, u, sup, ev, idx, rows, scratch):
+def _step(v, out, b, u, sup, ev, slots, rows):
     """out = normalised (v P) * e at step u + 1 of trajectory b, ``P`` given by its successor
     rows ``rows`` (S, K); returns log of the normaliser (-inf if zero)."""
-    W, K = sup.shape[2], idx.shape[1]
+    W, K = sup.shape[2], slots.shape[3]
+    for w in range(W):
+        out[w] = 0.0
     for w in range(W):
         i = sup[b, u, w]
         if i < 0:
@@ -67,18 +96,13 @@ def _step(v, out, b, u, sup, ev, idx, rows, scratch):
         if x == 0.0:
             continue
         for k in range(K):
-            scratch[idx[i, k]] += x * rows[i, k]
+            j = slots[b, u, w, k]
+            if j >= 0:
+                out[j] += x * rows[i, k]
     total = 0.0
     for w in range(W):
-        j = sup[b, u + 1, w]
-        out[w] = 0.0 if j < 0 else scratch[j] * ev[b, u + 1, w]
+        out[w] *= ev[b, u + 1, w]
         total += out[w]
-    for w in range(W):
-        i = sup[b, u, w]
-        if i < 0:
-            break
-        for k in range(K):
-            scratch[idx[i, k]] = 0.0
     if total <= 0.0:
         return -math.inf
     for w in range(W):
@@ -87,7 +111,7 @@ def _step(v, out, b, u, sup, ev, idx, rows, scratch):
 
 
 @_jit
-def forward(b, start, sup, ev, lengths, idx, rows, init, alpha, logc, scratch):
+def forward(b, start, sup, ev, lengths, slots, rows, init, alpha, logc):
     """Refill alpha[b, t], logc[b, t] for t > start (t >= 0 when start < 0) under the chain of
     successor rows ``rows`` (S, K). False if the trajectory is impossible."""
     W = sup.shape[2]
@@ -104,7 +128,7 @@ def forward(b, start, sup, ev, lengths, idx, rows, init, alpha, logc, scratch):
         logc[b, 0] = math.log(total)
         start = 0
     for u in range(start, lengths[b] - 1):
-        lc = _step(alpha[b, u], alpha[b, u + 1], b, u, sup, ev, idx, rows, scratch)
+        lc = _step(alpha[b, u], alpha[b, u + 1], b, u, sup, ev, slots, rows)
         if lc == -math.inf:
             return False
         logc[b, u + 1] = lc
@@ -112,36 +136,26 @@ def forward(b, start, sup, ev, lengths, idx, rows, init, alpha, logc, scratch):
 
 
 @_jit
-def backward(b, stop, sup, ev, lengths, idx, rows, beta, scratch):
+def backward(b, stop, sup, ev, lengths, slots, rows, beta):
     """Refill beta[b, t] for t <= stop (from beta[b, stop + 1]; all t when stop >= L - 1)."""
-    W, K = sup.shape[2], idx.shape[1]
+    W, K = sup.shape[2], slots.shape[3]
     L = lengths[b]
     if stop >= L - 1:
         for w in range(W):
             beta[b, L - 1, w] = 1.0 if sup[b, L - 1, w] >= 0 else 0.0
         stop = L - 2
     for u in range(stop, -1, -1):
-        for w in range(W):
-            j = sup[b, u + 1, w]
-            if j < 0:
-                break
-            scratch[j] = ev[b, u + 1, w] * beta[b, u + 1, w]
         total = 0.0
         for w in range(W):
             i = sup[b, u, w]
-            if i < 0:
-                beta[b, u, w] = 0.0
-                continue
             acc = 0.0
-            for k in range(K):
-                acc += rows[i, k] * scratch[idx[i, k]]
+            if i >= 0:
+                for k in range(K):
+                    j = slots[b, u, w, k]
+                    if j >= 0:
+                        acc += rows[i, k] * ev[b, u + 1, j] * beta[b, u + 1, j]
             beta[b, u, w] = acc
             total += acc
-        for w in range(W):
-            j = sup[b, u + 1, w]
-            if j < 0:
-                break
-            scratch[j] = 0.0
         if total > 0.0:
             for w in range(W):
                 beta[b, u, w] /= total
@@ -156,89 +170,120 @@ def _dot(x, y):
 
 
 @_inline
-def _scatter_candidates(s, b, u, sup, idx, succ, pol, live, v, cs):
-    """cs[a] += v[a] P_a at step u of trajectory b for every live candidate a, where P_a is
-    the chain with pol[s] = a (rows of other states shared by all candidates)."""
-    W, K, A = sup.shape[2], idx.shape[1], v.shape[0]
+def _propagate(s, b, u, sup, slots, succ, pol, cand, m, v, tmp):
+    """tmp[c] = v[c] P_{cand[c]} (unnormalised, before the evidence) at step u of trajectory
+    b for the first m candidates, P_a being the chain with pol[s] = a."""
+    W, K = sup.shape[2], slots.shape[3]
+    for c in range(m):
+        for w in range(W):
+            tmp[c, w] = 0.0
     for w in range(W):
         i = sup[b, u, w]
         if i < 0:
             break
         if i == s:
-            for a in range(A):
-                if live[a] and v[a, w] != 0.0:
+            for c in range(m):
+                x, a = v[c, w], cand[c]
+                if x != 0.0:
                     for k in range(K):
-                        cs[a, idx[i, k]] += v[a, w] * succ[a, i, k]
+                        j = slots[b, u, w, k]
+                        if j >= 0:
+                            tmp[c, j] += x * succ[a, i, k]
         else:
             pa = pol[i]
             for k in range(K):
-                j, p = idx[i, k], succ[pa, i, k]
-                for a in range(A):
-                    if live[a]:
-                        cs[a, j] += v[a, w] * p
+                j = slots[b, u, w, k]
+                if j >= 0:
+                    p = succ[pa, i, k]
+                    for c in range(m):
+                        tmp[c, j] += v[c, w] * p
+
+
+@_inline
+def _window(s, b, lo, hi, sup, ev, slots, succ, pol, alpha, logc, cand, m, v, tmp, lacc, out):
+    """Run the first m candidates' filters over steps lo..hi of trajectory b, each scaled by
+    the current policy's normalisers (``v[c] exp(lacc[c])`` = alpha'_u prod c'/c); a candidate
+    that makes the trajectory impossible gets ``out`` -inf and leaves ``cand``. Returns m."""
+    W = sup.shape[2]
+    for c in range(m):
+        lacc[c] = 0.0
+        for w in range(W):
+            v[c, w] = alpha[b, lo, w]
+    for u in range(lo, hi + 1):
+        _propagate(s, b, u, sup, slots, succ, pol, cand, m, v, tmp)
+        lc = logc[b, u + 1]
+        tiny = lc <= -700.0  # exp(-lc) would overflow: normalise explicitly
+        inv = 1.0 if tiny else math.exp(-lc)
+        c = 0
+        while c < m:
+            total = 0.0
+            for w in range(W):
+                x = tmp[c, w] * ev[b, u + 1, w] * inv
+                v[c, w] = x
+                total += x
+            if total <= 0.0:  # impossible: swap the last candidate in
+                out[cand[c]] = -math.inf
+                m -= 1
+                cand[c], lacc[c] = cand[m], lacc[m]
+                for w in range(W):
+                    tmp[c, w], v[c, w] = tmp[m, w], v[m, w]
+                continue
+            if tiny or total < 1e-100 or total > 1e100:  # rescale (exact: logged in lacc)
+                for w in range(W):
+                    v[c, w] /= total
+                lacc[c] += math.log(total) - (lc if tiny else 0.0)
+            c += 1
+    return m
 
 
 @_jit
-def score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, idx, succ, pol, alpha, logc, beta,
-                cs, v, tmp, out):
-    """out[a] = log p(y | pol with pol[s] = a) - log p(y | pol), summed over the trajectories
-    whose posterior can visit s (the windows [t_lo, t_hi] of the touch list of s); all
-    candidates are propagated together (``v``, ``tmp`` (A, W), ``cs`` (A, S) zero scratch)."""
-    W, K = sup.shape[2], idx.shape[1]
-    live = np.empty(A, dtype=np.bool_)
-    acc = np.empty(A)
-    cur = pol[s]
+def score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, slots, succ, pol, alpha, logc, beta,
+                v, tmp, out):
+    """out[a] = log p(y | pol with pol[s] = a) - log p(y | pol) (-inf: impossible), summed
+    over the trajectories whose posterior can visit s (the windows [t_lo, t_hi] of the touch
+    list of s); the candidates run together (``v``, ``tmp`` (A, W) scratch). The current
+    action's entry is 0 and costs nothing."""
+    cand = np.empty(A, dtype=np.int64)
+    lacc = np.empty(A)
+    m = 0
     for a in range(A):
         out[a] = 0.0
+        if a != pol[s]:
+            cand[m] = a
+            m += 1
     for n in range(t_ptr[s], t_ptr[s + 1]):
+        if m == 0:
+            break
         b, lo, hi = t_b[n], t_lo[n], t_hi[n]
-        for a in range(A):
-            live[a] = a != cur and out[a] != -math.inf
-            acc[a] = 0.0
-            if live[a]:
-                v[a, :] = alpha[b, lo]
-        for u in range(lo, hi + 1):
-            _scatter_candidates(s, b, u, sup, idx, succ, pol, live, v, cs)
-            for a in range(A):
-                if not live[a]:
-                    continue
-                total = 0.0
-                for w in range(W):
-                    j = sup[b, u + 1, w]
-                    tmp[a, w] = 0.0 if j < 0 else cs[a, j] * ev[b, u + 1, w]
-                    total += tmp[a, w]
-                if total <= 0.0:
-                    live[a], acc[a] = False, -math.inf
-                    continue
-                for w in range(W):
-                    v[a, w] = tmp[a, w] / total
-                acc[a] += math.log(total) - logc[b, u + 1]
-            for w in range(W):
-                i = sup[b, u, w]
-                if i < 0:
-                    break
-                for k in range(K):
-                    for a in range(A):
-                        cs[a, idx[i, k]] = 0.0
+        m = _window(s, b, lo, hi, sup, ev, slots, succ, pol, alpha, logc, cand, m, v, tmp,
+                    lacc, out)
         ref = math.log(_dot(alpha[b, hi + 1], beta[b, hi + 1]))
-        for a in range(A):
-            if a == cur or out[a] == -math.inf:
-                continue
-            d = _dot(v[a], beta[b, hi + 1]) if acc[a] != -math.inf else 0.0
-            out[a] = out[a] + acc[a] + math.log(d) - ref if d > 0 else -math.inf
+        c = 0
+        while c < m:
+            d = _dot(v[c], beta[b, hi + 1])
+            if d > 0.0:
+                out[cand[c]] += lacc[c] + math.log(d) - ref
+                c += 1
+            else:
+                out[cand[c]] = -math.inf
+                m -= 1
+                cand[c] = cand[m]
+                for w in range(v.shape[1]):
+                    v[c, w] = v[m, w]
+                lacc[c] = lacc[m]
 
 
 @_jit
-def refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, idx, succ, pol, rows, init, alpha,
-            logc, beta, scratch):
+def refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, slots, succ, pol, rows, init, alpha,
+            logc, beta):
     """Set ``rows[s]`` to action ``pol[s]``'s and refresh the messages of the trajectories
     touching s; False if one became impossible (the caller made sure it did not)."""
     rows[s] = succ[pol[s], s]
     ok = True
     for n in range(t_ptr[s], t_ptr[s + 1]):
         b, lo, hi = t_b[n], t_lo[n], t_hi[n]
-        ok &= forward(b, lo, sup, ev, lengths, idx, rows, init, alpha, logc, scratch)
-        backward(b, hi, sup, ev, lengths, idx, rows, beta, scratch)
+        ok &= forward(b, lo, sup, ev, lengths, slots, rows, init, alpha, logc)
+        backward(b, hi, sup, ev, lengths, slots, rows, beta)
     return ok
 
 
@@ -266,27 +311,28 @@ def _prior_draw(s, lp, unary, nb_ptr, nb_idx, nb_w, pol, p, record, u):
 
 @_jit
 def compiled_sweep(order, u, A, unary, nb_ptr, nb_idx, nb_w, t_ptr, t_b, t_lo, t_hi, sup, ev,
-                   lengths, idx, succ, pol, rows, init, alpha, logc, beta, scratch, record):
+                   lengths, slots, succ, pol, rows, init, alpha, logc, beta, record):
     """A collapsed sweep under a prior with unary ``unary`` (S, A) and Potts couplings
     ``nb_w`` (already times beta) on a CSR neighbour list: ``record[n]`` gets the normalised
     log conditional of update n; ``pol`` is updated in place."""
     W = sup.shape[2]
-    v, tmp, cs = np.empty((A, W)), np.empty((A, W)), np.zeros((A, scratch.shape[0]))
+    v, tmp = np.empty((A, W)), np.empty((A, W))
     lik = np.empty(A)
     p = np.empty(A)
     for n in range(order.shape[0]):
         s = order[n]
-        score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, idx, succ, pol, alpha, logc, beta,
-                    cs, v, tmp, lik)
+        score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, slots, succ, pol, alpha, logc, beta,
+                    v, tmp, lik)
         new = _prior_draw(s, lik, unary, nb_ptr, nb_idx, nb_w, pol, p, record[n], u[n])
         if new != pol[s]:
             pol[s] = new
-            refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, idx, succ, pol, rows, init,
-                    alpha, logc, beta, scratch)
+            refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, slots, succ, pol, rows, init,
+                    alpha, logc, beta)
 
 
 @_jit
-def ffbs(bs, rows, table, sup, ev, lengths, idx, succ, init, u, paths, counts, q):
+def ffbs(bs, rows, table, sup, ev, lengths, idx, slots, succ, init, u, paths, counts,
+         q):
     """Forward-filter backward-sample the states and actions of trajectories ``bs`` under the
     (S, A) action table ``table`` (``rows`` (S, K) its successor probabilities). Writes paths
     (B, T) (-1 past the length), adds action counts to ``counts`` (S, A) (not the last action,
@@ -297,7 +343,6 @@ def ffbs(bs, rows, table, sup, ev, lengths, idx, succ, init, u, paths, counts, q
     S, A = table.shape
     K = idx.shape[1]
     alpha = np.empty((T, W))
-    scratch = np.zeros(S)
     wts = np.empty(max(W, A))
     total_ll = 0.0
     for b in bs:
@@ -312,7 +357,7 @@ def ffbs(bs, rows, table, sup, ev, lengths, idx, succ, init, u, paths, counts, q
         alpha[0] /= total
         total_ll += math.log(total)
         for t in range(L - 1):
-            lc = _step(alpha[t], alpha[t + 1], b, t, sup, ev, idx, rows, scratch)
+            lc = _step(alpha[t], alpha[t + 1], b, t, sup, ev, slots, rows)
             if lc == -math.inf:
                 return -math.inf
             total_ll += lc

@@ -43,11 +43,10 @@ class MessageCache:
         self.alpha = np.zeros((B, T, W))
         self.beta = np.zeros((B, T, W))
         self.logc = np.zeros((B, T))
-        self.scratch = np.zeros(len(support.init))
         self.policy: np.ndarray | None = None
         self.rows = np.zeros(support.idx.shape)  # successor rows of the policy's chain
         self._v, self._tmp = np.empty((n_actions, W)), np.empty((n_actions, W))
-        self._cs, self._out = np.zeros((n_actions, len(support.init))), np.empty(n_actions)
+        self._out = np.empty(n_actions)
 
     def rebuild(self, policy: np.ndarray) -> None:
         """Every trajectory's messages under ``policy`` (ImpossibleData if one is impossible)."""
@@ -55,12 +54,12 @@ class MessageCache:
         self.policy = policy.astype(np.int64).copy()
         self.rows[:] = s.succ[self.policy, np.arange(len(self.policy))]
         for b in range(len(s.lengths)):
-            if not K.forward(b, -1, s.sup, s.ev, s.lengths, s.idx, self.rows, s.init,
-                             self.alpha, self.logc, self.scratch):
+            if not K.forward(b, -1, s.sup, s.ev, s.lengths, s.slots, self.rows, s.init,
+                             self.alpha, self.logc):
                 self.policy = None
                 raise ImpossibleData(f"trajectory {b} is impossible under the policy")
-            K.backward(b, int(s.lengths[b]) - 1, s.sup, s.ev, s.lengths, s.idx, self.rows,
-                       self.beta, self.scratch)
+            K.backward(b, int(s.lengths[b]) - 1, s.sup, s.ev, s.lengths, s.slots, self.rows,
+                       self.beta)
 
     def sync(self, policy: np.ndarray) -> None:
         """Bring the messages to ``policy`` (changed entries refreshed one by one, or all)."""
@@ -73,17 +72,17 @@ class MessageCache:
         for state in changed.tolist():
             self.policy[state] = policy[state]
             if not K.refresh(state, s.t_ptr, s.t_b, s.t_lo, s.t_hi, s.sup, s.ev, s.lengths,
-                             s.idx, s.succ, self.policy, self.rows, s.init, self.alpha,
-                             self.logc, self.beta, self.scratch):
+                             s.slots, s.succ, self.policy, self.rows, s.init, self.alpha,
+                             self.logc, self.beta):
                 self.policy = None
                 raise ImpossibleData("a trajectory is impossible under the policy")
 
     def deltas(self, state: int) -> np.ndarray:
         """(A,) ``log p(y | pi with pi_state = a) - log p(y | pi)`` (-inf: impossible)."""
         s = self.s
-        K.score_entry(state, self.A, s.t_ptr, s.t_b, s.t_lo, s.t_hi, s.sup, s.ev, s.idx, s.succ,
-                      self.policy, self.alpha, self.logc, self.beta, self._cs, self._v,
-                      self._tmp, self._out)
+        K.score_entry(state, self.A, s.t_ptr, s.t_b, s.t_lo, s.t_hi, s.sup, s.ev, s.slots,
+                      s.succ, self.policy, self.alpha, self.logc, self.beta, self._v, self._tmp,
+                      self._out)
         return self._out.copy()
 
     def log_likelihood(self) -> float:
@@ -97,8 +96,8 @@ class MessageCache:
         s = self.s
         record = np.empty((len(order), self.A))
         K.compiled_sweep(order, u, self.A, unary, *pairs, s.t_ptr, s.t_b, s.t_lo, s.t_hi, s.sup,
-                         s.ev, s.lengths, s.idx, s.succ, self.policy, self.rows, s.init,
-                         self.alpha, self.logc, self.beta, self.scratch, record)
+                         s.ev, s.lengths, s.slots, s.succ, self.policy, self.rows, s.init,
+                         self.alpha, self.logc, self.beta, record)
         return record
 
 

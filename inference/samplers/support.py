@@ -20,6 +20,8 @@ import numpy as np
 
 from models.recognition import PolicyRecognition
 
+from ._kernels import successor_slots
+
 __all__ = ["Support", "support_form", "supported"]
 
 #: Support forms kept per model, then per demonstrations object (weakly).
@@ -41,6 +43,7 @@ class Support:
     t_b: np.ndarray  # trajectory of each touch
     t_lo: np.ndarray  # first step t <= L - 2 at which the state is possible
     t_hi: np.ndarray  # last such step
+    slots: np.ndarray  # (B, T, W, K) slot at t + 1 of each successor (-1: not allowed there)
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -75,9 +78,12 @@ def _build(model: PolicyRecognition, demos) -> Support:
     sup = np.where(keep, order, -1).astype(np.int64)
     index, succ = model.env.successor_table()
     t_ptr, t_b, t_lo, t_hi = _touches(sup, lengths, S)
-    return Support(sup, np.ascontiguousarray(ev), top.sum(-1), lengths,
-                   index.numpy().astype(np.int64), succ.numpy().astype(np.float64),
-                   model.initial.numpy().astype(np.float64), t_ptr, t_b, t_lo, t_hi)
+    idx = index.numpy().astype(np.int64)
+    slots = np.full((B, T, W, idx.shape[1]), -1, dtype=np.int32 if W > 32000 else np.int16)
+    successor_slots(sup, lengths, idx, slots)
+    return Support(sup, np.ascontiguousarray(ev), top.sum(-1), lengths, idx,
+                   succ.numpy().astype(np.float64), model.initial.numpy().astype(np.float64),
+                   t_ptr, t_b, t_lo, t_hi, slots)
 
 
 def _touches(sup: np.ndarray, lengths: np.ndarray, S: int):

@@ -3,9 +3,9 @@
 The support form keeps, for each step ``(b, t)``, only the states the observation allows:
 ``sup[b, t, w]`` (-1 past the last one) with scaled evidence ``ev[b, t, w] = p(y_bt | s) /
 max_s p(y_bt | s)``; transitions come from the environment's successor table ``idx`` (S, K)
-and ``succ[a, s, k] = p(idx[s, k] | s, a)``, and ``slots[b, t, w, k]`` (:func:`successor_slots`)
-is the slot of ``idx[sup[b, t, w], k]`` among the states allowed at ``t + 1`` (-1: not allowed
-there). A step of the forward recursion costs O(W K), all in the slots of the step.
+and ``succ[a, s, k] = p(idx[s, k] | s, a)``, restricted to the allowed states by the edge
+lists of :func:`successor_edges` (``(w, k, w')``: the k-th successor of slot w at t is slot w'
+at t + 1). A step of the forward recursion costs O(edges) <= O(W K), without branches.
 
 Messages (float64): ``alpha[b, t]`` the normalised filter p(s_t | y_1..t), ``logc[b, t]`` its log
 normaliser (so ``log p(y_b) = sum_t logc[b, t] + shift[b]``), ``beta[b, t]`` the backward
@@ -56,49 +56,56 @@ def _prob(rows, idx, i, j):
 
 
 @_jit
-def successor_slots(sup, lengths, idx, slots):
-    """Fill ``slots`` (B, T, W, K), -1 initialised: ``slots[b, t, w, k]`` = the slot ``w'`` with
-    ``sup[b, t + 1, w'] == idx[sup[b, t, w], k]`` (stays -1 where that state is not allowed at
-    t + 1 or t is the last step)."""
+def successor_edges(sup, lengths, idx):
+    """The transitions between allowed states as edge lists per step: ``(ptr, edges)`` with
+    ``edges[e] = (w, k, w')`` for ``ptr[b * T + t] <= e < ptr[b * T + t + 1]`` whenever
+    ``sup[b, t + 1, w'] == idx[sup[b, t, w], k]`` (the k-th successor of slot w is allowed at
+    t + 1), ordered by w; ``ptr`` (B T + 1,) int64, ``edges`` (E, 3) int32."""
     B, T, W = sup.shape
     S, K = idx.shape
     where = np.full(S, -1, dtype=np.int64)
-    for b in range(B):
-        for t in range(lengths[b] - 1):
-            for w in range(W):
-                if sup[b, t + 1, w] < 0:
-                    break
-                where[sup[b, t + 1, w]] = w
-            for w in range(W):
-                i = sup[b, t, w]
-                if i < 0:
-                    break
-                for k in range(K):
-                    slots[b, t, w, k] = where[idx[i, k]]
-            for w in range(W):
-                if sup[b, t + 1, w] < 0:
-                    break
-                where[sup[b, t + 1, w]] = -1
+    ptr = np.zeros(B * T + 1, dtype=np.int64)
+    edges = np.empty((0, 3), dtype=np.int32)
+    for fill in range(2):  # count, then fill
+        n = 0
+        for b in range(B):
+            for t in range(T):
+                ptr[b * T + t] = n
+                if t >= lengths[b] - 1:
+                    continue
+                for w in range(W):
+                    if sup[b, t + 1, w] < 0:
+                        break
+                    where[sup[b, t + 1, w]] = w
+                for w in range(W):
+                    if sup[b, t, w] < 0:
+                        break
+                    for k in range(K):
+                        j = where[idx[sup[b, t, w], k]]
+                        if j >= 0:
+                            if fill:
+                                edges[n, 0], edges[n, 1], edges[n, 2] = w, k, j
+                            n += 1
+                for w in range(W):
+                    if sup[b, t + 1, w] < 0:
+                        break
+                    where[sup[b, t + 1, w]] = -1
+        ptr[B * T] = n
+        if not fill:
+            edges = np.empty((n, 3), dtype=np.int32)
+    return ptr, edges
 
 
 @_inline
-def _step(v, out, b, u, sup, ev, slots, rows):
+def _step(v, out, b, u, sup, ev, eptr, edges, rows):
     """out = normalised (v P) * e at step u + 1 of trajectory b, ``P`` given by its successor
     rows ``rows`` (S, K); returns log of the normaliser (-inf if zero)."""
-    W, K = sup.shape[2], slots.shape[3]
+    W, T = sup.shape[2], sup.shape[1]
     for w in range(W):
         out[w] = 0.0
-    for w in range(W):
-        i = sup[b, u, w]
-        if i < 0:
-            break
-        x = v[w]
-        if x == 0.0:
-            continue
-        for k in range(K):
-            j = slots[b, u, w, k]
-            if j >= 0:
-                out[j] += x * rows[i, k]
+    for e in range(eptr[b * T + u], eptr[b * T + u + 1]):
+        w = edges[e, 0]
+        out[edges[e, 2]] += v[w] * rows[sup[b, u, w], edges[e, 1]]
     total = 0.0
     for w in range(W):
         out[w] *= ev[b, u + 1, w]
@@ -111,7 +118,7 @@ def _step(v, out, b, u, sup, ev, slots, rows):
 
 
 @_jit
-def forward(b, start, sup, ev, lengths, slots, rows, init, alpha, logc):
+def forward(b, start, sup, ev, lengths, eptr, edges, rows, init, alpha, logc):
     """Refill alpha[b, t], logc[b, t] for t > start (t >= 0 when start < 0) under the chain of
     successor rows ``rows`` (S, K). False if the trajectory is impossible."""
     W = sup.shape[2]
@@ -128,7 +135,7 @@ def forward(b, start, sup, ev, lengths, slots, rows, init, alpha, logc):
         logc[b, 0] = math.log(total)
         start = 0
     for u in range(start, lengths[b] - 1):
-        lc = _step(alpha[b, u], alpha[b, u + 1], b, u, sup, ev, slots, rows)
+        lc = _step(alpha[b, u], alpha[b, u + 1], b, u, sup, ev, eptr, edges, rows)
         if lc == -math.inf:
             return False
         logc[b, u + 1] = lc
@@ -136,26 +143,23 @@ def forward(b, start, sup, ev, lengths, slots, rows, init, alpha, logc):
 
 
 @_jit
-def backward(b, stop, sup, ev, lengths, slots, rows, beta):
+def backward(b, stop, sup, ev, lengths, eptr, edges, rows, beta):
     """Refill beta[b, t] for t <= stop (from beta[b, stop + 1]; all t when stop >= L - 1)."""
-    W, K = sup.shape[2], slots.shape[3]
+    T, W = sup.shape[1], sup.shape[2]
     L = lengths[b]
     if stop >= L - 1:
         for w in range(W):
             beta[b, L - 1, w] = 1.0 if sup[b, L - 1, w] >= 0 else 0.0
         stop = L - 2
     for u in range(stop, -1, -1):
+        for w in range(W):
+            beta[b, u, w] = 0.0
+        for e in range(eptr[b * T + u], eptr[b * T + u + 1]):
+            w, j = edges[e, 0], edges[e, 2]
+            beta[b, u, w] += rows[sup[b, u, w], edges[e, 1]] * ev[b, u + 1, j] * beta[b, u + 1, j]
         total = 0.0
         for w in range(W):
-            i = sup[b, u, w]
-            acc = 0.0
-            if i >= 0:
-                for k in range(K):
-                    j = slots[b, u, w, k]
-                    if j >= 0:
-                        acc += rows[i, k] * ev[b, u + 1, j] * beta[b, u + 1, j]
-            beta[b, u, w] = acc
-            total += acc
+            total += beta[b, u, w]
         if total > 0.0:
             for w in range(W):
                 beta[b, u, w] /= total
@@ -170,37 +174,29 @@ def _dot(x, y):
 
 
 @_inline
-def _propagate(s, b, u, sup, slots, succ, pol, cand, m, v, tmp):
+def _propagate(s, b, u, sup, eptr, edges, succ, rows, cand, m, v, tmp):
     """tmp[c] = v[c] P_{cand[c]} (unnormalised, before the evidence) at step u of trajectory
-    b for the first m candidates, P_a being the chain with pol[s] = a."""
-    W, K = sup.shape[2], slots.shape[3]
+    b for the first m candidates, P_a being the chain with pol[s] = a (``rows`` the current
+    chain's successor rows, shared by the candidates off s)."""
+    T, W = sup.shape[1], sup.shape[2]
     for c in range(m):
         for w in range(W):
             tmp[c, w] = 0.0
-    for w in range(W):
+    for e in range(eptr[b * T + u], eptr[b * T + u + 1]):
+        w, k, j = edges[e, 0], edges[e, 1], edges[e, 2]
         i = sup[b, u, w]
-        if i < 0:
-            break
         if i == s:
             for c in range(m):
-                x, a = v[c, w], cand[c]
-                if x != 0.0:
-                    for k in range(K):
-                        j = slots[b, u, w, k]
-                        if j >= 0:
-                            tmp[c, j] += x * succ[a, i, k]
+                tmp[c, j] += v[c, w] * succ[cand[c], i, k]
         else:
-            pa = pol[i]
-            for k in range(K):
-                j = slots[b, u, w, k]
-                if j >= 0:
-                    p = succ[pa, i, k]
-                    for c in range(m):
-                        tmp[c, j] += v[c, w] * p
+            p = rows[i, k]
+            for c in range(m):
+                tmp[c, j] += v[c, w] * p
 
 
 @_inline
-def _window(s, b, lo, hi, sup, ev, slots, succ, pol, alpha, logc, cand, m, v, tmp, lacc, out):
+def _window(s, b, lo, hi, sup, ev, eptr, edges, succ, rows, alpha, logc, cand, m, v, tmp,
+            lacc, out):
     """Run the first m candidates' filters over steps lo..hi of trajectory b, each scaled by
     the current policy's normalisers (``v[c] exp(lacc[c])`` = alpha'_u prod c'/c); a candidate
     that makes the trajectory impossible gets ``out`` -inf and leaves ``cand``. Returns m."""
@@ -210,7 +206,7 @@ def _window(s, b, lo, hi, sup, ev, slots, succ, pol, alpha, logc, cand, m, v, tm
         for w in range(W):
             v[c, w] = alpha[b, lo, w]
     for u in range(lo, hi + 1):
-        _propagate(s, b, u, sup, slots, succ, pol, cand, m, v, tmp)
+        _propagate(s, b, u, sup, eptr, edges, succ, rows, cand, m, v, tmp)
         lc = logc[b, u + 1]
         tiny = lc <= -700.0  # exp(-lc) would overflow: normalise explicitly
         inv = 1.0 if tiny else math.exp(-lc)
@@ -237,8 +233,8 @@ def _window(s, b, lo, hi, sup, ev, slots, succ, pol, alpha, logc, cand, m, v, tm
 
 
 @_jit
-def score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, slots, succ, pol, alpha, logc, beta,
-                v, tmp, out):
+def score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ, pol, rows, alpha,
+                logc, beta, v, tmp, out):
     """out[a] = log p(y | pol with pol[s] = a) - log p(y | pol) (-inf: impossible), summed
     over the trajectories whose posterior can visit s (the windows [t_lo, t_hi] of the touch
     list of s); the candidates run together (``v``, ``tmp`` (A, W) scratch). The current
@@ -255,8 +251,8 @@ def score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, slots, succ, pol, alpha, 
         if m == 0:
             break
         b, lo, hi = t_b[n], t_lo[n], t_hi[n]
-        m = _window(s, b, lo, hi, sup, ev, slots, succ, pol, alpha, logc, cand, m, v, tmp,
-                    lacc, out)
+        m = _window(s, b, lo, hi, sup, ev, eptr, edges, succ, rows, alpha, logc, cand, m, v,
+                    tmp, lacc, out)
         ref = math.log(_dot(alpha[b, hi + 1], beta[b, hi + 1]))
         c = 0
         while c < m:
@@ -274,16 +270,16 @@ def score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, slots, succ, pol, alpha, 
 
 
 @_jit
-def refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, slots, succ, pol, rows, init, alpha,
-            logc, beta):
+def refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, eptr, edges, succ, pol, rows, init,
+            alpha, logc, beta):
     """Set ``rows[s]`` to action ``pol[s]``'s and refresh the messages of the trajectories
     touching s; False if one became impossible (the caller made sure it did not)."""
     rows[s] = succ[pol[s], s]
     ok = True
     for n in range(t_ptr[s], t_ptr[s + 1]):
         b, lo, hi = t_b[n], t_lo[n], t_hi[n]
-        ok &= forward(b, lo, sup, ev, lengths, slots, rows, init, alpha, logc)
-        backward(b, hi, sup, ev, lengths, slots, rows, beta)
+        ok &= forward(b, lo, sup, ev, lengths, eptr, edges, rows, init, alpha, logc)
+        backward(b, hi, sup, ev, lengths, eptr, edges, rows, beta)
     return ok
 
 
@@ -311,7 +307,7 @@ def _prior_draw(s, lp, unary, nb_ptr, nb_idx, nb_w, pol, p, record, u):
 
 @_jit
 def compiled_sweep(order, u, A, unary, nb_ptr, nb_idx, nb_w, t_ptr, t_b, t_lo, t_hi, sup, ev,
-                   lengths, slots, succ, pol, rows, init, alpha, logc, beta, record):
+                   lengths, eptr, edges, succ, pol, rows, init, alpha, logc, beta, record):
     """A collapsed sweep under a prior with unary ``unary`` (S, A) and Potts couplings
     ``nb_w`` (already times beta) on a CSR neighbour list: ``record[n]`` gets the normalised
     log conditional of update n; ``pol`` is updated in place."""
@@ -321,17 +317,17 @@ def compiled_sweep(order, u, A, unary, nb_ptr, nb_idx, nb_w, t_ptr, t_b, t_lo, t
     p = np.empty(A)
     for n in range(order.shape[0]):
         s = order[n]
-        score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, slots, succ, pol, alpha, logc, beta,
-                    v, tmp, lik)
+        score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ, pol, rows, alpha,
+                    logc, beta, v, tmp, lik)
         new = _prior_draw(s, lik, unary, nb_ptr, nb_idx, nb_w, pol, p, record[n], u[n])
         if new != pol[s]:
             pol[s] = new
-            refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, slots, succ, pol, rows, init,
-                    alpha, logc, beta)
+            refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, eptr, edges, succ, pol, rows,
+                    init, alpha, logc, beta)
 
 
 @_jit
-def ffbs(bs, rows, table, sup, ev, lengths, idx, slots, succ, init, u, paths, counts,
+def ffbs(bs, rows, table, sup, ev, lengths, idx, eptr, edges, succ, init, u, paths, counts,
          q):
     """Forward-filter backward-sample the states and actions of trajectories ``bs`` under the
     (S, A) action table ``table`` (``rows`` (S, K) its successor probabilities). Writes paths
@@ -357,7 +353,7 @@ def ffbs(bs, rows, table, sup, ev, lengths, idx, slots, succ, init, u, paths, co
         alpha[0] /= total
         total_ll += math.log(total)
         for t in range(L - 1):
-            lc = _step(alpha[t], alpha[t + 1], b, t, sup, ev, slots, rows)
+            lc = _step(alpha[t], alpha[t + 1], b, t, sup, ev, eptr, edges, rows)
             if lc == -math.inf:
                 return -math.inf
             total_ll += lc

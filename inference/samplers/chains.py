@@ -100,8 +100,8 @@ class _Paths:
         counts, q = np.zeros((S, self.A)), np.zeros((S, self.A))
         paths = np.full((B, T), -1, dtype=np.int64)
         bs = self.all if bs is None else bs
-        ll = K.ffbs(bs, rows, table, s.sup, s.ev, s.lengths, s.idx, s.slots, s.succ, s.init, u,
-                    paths, counts, q)
+        ll = K.ffbs(bs, rows, table, s.sup, s.ev, s.lengths, s.idx, s.eptr, s.edges, s.succ,
+                    s.init, u, paths, counts, q)
         if ll == -np.inf:
             raise ModelError("the data became impossible under a sampled table (a Dirichlet "
                              "draw underflowed to an exact zero); use larger concentrations")

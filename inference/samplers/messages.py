@@ -54,12 +54,12 @@ class MessageCache:
         self.policy = policy.astype(np.int64).copy()
         self.rows[:] = s.succ[self.policy, np.arange(len(self.policy))]
         for b in range(len(s.lengths)):
-            if not K.forward(b, -1, s.sup, s.ev, s.lengths, s.slots, self.rows, s.init,
-                             self.alpha, self.logc):
+            if not K.forward(b, -1, s.sup, s.ev, s.lengths, s.eptr, s.edges, self.rows,
+                             s.init, self.alpha, self.logc):
                 self.policy = None
                 raise ImpossibleData(f"trajectory {b} is impossible under the policy")
-            K.backward(b, int(s.lengths[b]) - 1, s.sup, s.ev, s.lengths, s.slots, self.rows,
-                       self.beta)
+            K.backward(b, int(s.lengths[b]) - 1, s.sup, s.ev, s.lengths, s.eptr, s.edges,
+                       self.rows, self.beta)
 
     def sync(self, policy: np.ndarray) -> None:
         """Bring the messages to ``policy`` (changed entries refreshed one by one, or all)."""
@@ -72,17 +72,17 @@ class MessageCache:
         for state in changed.tolist():
             self.policy[state] = policy[state]
             if not K.refresh(state, s.t_ptr, s.t_b, s.t_lo, s.t_hi, s.sup, s.ev, s.lengths,
-                             s.slots, s.succ, self.policy, self.rows, s.init, self.alpha,
-                             self.logc, self.beta):
+                             s.eptr, s.edges, s.succ, self.policy, self.rows, s.init,
+                             self.alpha, self.logc, self.beta):
                 self.policy = None
                 raise ImpossibleData("a trajectory is impossible under the policy")
 
     def deltas(self, state: int) -> np.ndarray:
         """(A,) ``log p(y | pi with pi_state = a) - log p(y | pi)`` (-inf: impossible)."""
         s = self.s
-        K.score_entry(state, self.A, s.t_ptr, s.t_b, s.t_lo, s.t_hi, s.sup, s.ev, s.slots,
-                      s.succ, self.policy, self.alpha, self.logc, self.beta, self._v, self._tmp,
-                      self._out)
+        K.score_entry(state, self.A, s.t_ptr, s.t_b, s.t_lo, s.t_hi, s.sup, s.ev, s.eptr,
+                      s.edges, s.succ, self.policy, self.rows, self.alpha, self.logc, self.beta,
+                      self._v, self._tmp, self._out)
         return self._out.copy()
 
     def log_likelihood(self) -> float:
@@ -96,8 +96,8 @@ class MessageCache:
         s = self.s
         record = np.empty((len(order), self.A))
         K.compiled_sweep(order, u, self.A, unary, *pairs, s.t_ptr, s.t_b, s.t_lo, s.t_hi, s.sup,
-                         s.ev, s.lengths, s.slots, s.succ, self.policy, self.rows, s.init,
-                         self.alpha, self.logc, self.beta, record)
+                         s.ev, s.lengths, s.eptr, s.edges, s.succ, self.policy, self.rows,
+                         s.init, self.alpha, self.logc, self.beta, record)
         return record
 
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from models.recognition import PolicyRecognition
 
-from ._kernels import successor_slots
+from ._kernels import successor_edges
 
 __all__ = ["Support", "support_form", "supported"]
 
@@ -43,7 +43,8 @@ class Support:
     t_b: np.ndarray  # trajectory of each touch
     t_lo: np.ndarray  # first step t <= L - 2 at which the state is possible
     t_hi: np.ndarray  # last such step
-    slots: np.ndarray  # (B, T, W, K) slot at t + 1 of each successor (-1: not allowed there)
+    eptr: np.ndarray  # (B T + 1,) CSR pointer of the edges of step (b, t) at b * T + t
+    edges: np.ndarray  # (E, 3) int32 (w, k, w'): successor k of slot w at t is slot w' at t + 1
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -79,11 +80,10 @@ def _build(model: PolicyRecognition, demos) -> Support:
     index, succ = model.env.successor_table()
     t_ptr, t_b, t_lo, t_hi = _touches(sup, lengths, S)
     idx = index.numpy().astype(np.int64)
-    slots = np.full((B, T, W, idx.shape[1]), -1, dtype=np.int32 if W > 32000 else np.int16)
-    successor_slots(sup, lengths, idx, slots)
+    eptr, edges = successor_edges(sup, lengths, idx)
     return Support(sup, np.ascontiguousarray(ev), top.sum(-1), lengths, idx,
                    succ.numpy().astype(np.float64), model.initial.numpy().astype(np.float64),
-                   t_ptr, t_b, t_lo, t_hi, slots)
+                   t_ptr, t_b, t_lo, t_hi, eptr, edges)
 
 
 def _touches(sup: np.ndarray, lengths: np.ndarray, S: int):

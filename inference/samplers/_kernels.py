@@ -23,8 +23,9 @@ import math
 import numpy as np
 from numba import njit
 
-_jit = njit(cache=True, nogil=True, error_model="numpy")
-_inline = njit(cache=True, nogil=True, error_model="numpy", inline="always")
+_FAST = {"contract", "reassoc", "nsz", "arcp"}  # no nnan/ninf: -inf is a value here
+_jit = njit(cache=True, nogil=True, error_model="numpy", fastmath=_FAST)
+_inline = njit(cache=True, nogil=True, error_model="numpy", fastmath=_FAST, inline="always")
 
 
 @_inline
@@ -173,63 +174,85 @@ def _dot(x, y):
     return acc
 
 
+#: Candidate actions scored together: a fixed width, so the inner loops vectorise.
+LANES = 4
+
+
 @_inline
-def _propagate(s, b, u, sup, eptr, edges, succ, rows, cand, m, v, tmp):
-    """tmp[c] = v[c] P_{cand[c]} (unnormalised, before the evidence) at step u of trajectory
-    b for the first m candidates, P_a being the chain with pol[s] = a (``rows`` the current
-    chain's successor rows, shared by the candidates off s)."""
-    T, W = sup.shape[1], sup.shape[2]
-    for c in range(m):
-        for w in range(W):
-            tmp[c, w] = 0.0
+def _propagate(s, b, u, sup, eptr, edges, rows, q, v, tmp):
+    """tmp[:, l] += v[:, l] P_l (before the evidence) at step u of trajectory b for every lane
+    l, P_l being the current chain (successor rows ``rows``) with the row of s replaced by the
+    lane's candidate (``q[k, l]`` its probability of the k-th successor)."""
+    T = sup.shape[1]
     for e in range(eptr[b * T + u], eptr[b * T + u + 1]):
         w, k, j = edges[e, 0], edges[e, 1], edges[e, 2]
         i = sup[b, u, w]
         if i == s:
-            for c in range(m):
-                tmp[c, j] += v[c, w] * succ[cand[c], i, k]
+            for lane in range(LANES):
+                tmp[j, lane] += v[w, lane] * q[k, lane]
         else:
             p = rows[i, k]
-            for c in range(m):
-                tmp[c, j] += v[c, w] * p
+            for lane in range(LANES):
+                tmp[j, lane] += v[w, lane] * p
 
 
 @_inline
-def _window(s, b, lo, hi, sup, ev, eptr, edges, succ, rows, alpha, logc, cand, m, v, tmp,
-            lacc, out):
-    """Run the first m candidates' filters over steps lo..hi of trajectory b, each scaled by
-    the current policy's normalisers (``v[c] exp(lacc[c])`` = alpha'_u prod c'/c); a candidate
-    that makes the trajectory impossible gets ``out`` -inf and leaves ``cand``. Returns m."""
+def _window(s, b, lo, hi, sup, ev, eptr, edges, rows, alpha, logc, q, v, tmp, lacc):
+    """Run the lanes' filters over steps lo..hi of trajectory b from ``alpha[b, lo]``, scaled
+    by the current policy's normalisers: ``v[:, l] exp(lacc[l])`` = alpha'_u prod_u' c'/c
+    (exact rescaling against under- and overflow; a lane that makes the trajectory impossible
+    stays 0)."""
     W = sup.shape[2]
-    for c in range(m):
-        lacc[c] = 0.0
+    total = np.empty(LANES)
+    for lane in range(LANES):
+        lacc[lane] = 0.0
         for w in range(W):
-            v[c, w] = alpha[b, lo, w]
+            v[w, lane], tmp[w, lane] = alpha[b, lo, w], 0.0
     for u in range(lo, hi + 1):
-        _propagate(s, b, u, sup, eptr, edges, succ, rows, cand, m, v, tmp)
+        _propagate(s, b, u, sup, eptr, edges, rows, q, v, tmp)
         lc = logc[b, u + 1]
         tiny = lc <= -700.0  # exp(-lc) would overflow: normalise explicitly
         inv = 1.0 if tiny else math.exp(-lc)
-        c = 0
-        while c < m:
-            total = 0.0
+        for lane in range(LANES):
+            total[lane] = 0.0
+        for w in range(W):
+            scale = ev[b, u + 1, w] * inv
+            for lane in range(LANES):
+                x = tmp[w, lane] * scale
+                v[w, lane], tmp[w, lane] = x, 0.0
+                total[lane] += x
+        for lane in range(LANES):
+            t = total[lane]
+            if t > 0.0 and (tiny or t < 1e-100 or t > 1e100):
+                for w in range(W):
+                    v[w, lane] /= t
+                lacc[lane] += math.log(t) - (lc if tiny else 0.0)
+
+
+@_inline
+def _score_block(s, lanes, n, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ, rows, alpha,
+                 logc, beta, q, v, tmp, lacc, out):
+    """Add to out[lanes[l]], l < n, the log likelihood ratios of the candidates in ``lanes``
+    (LANES entries, padded by repeats) over the touch list of s (-inf: impossible)."""
+    W, K = sup.shape[2], q.shape[0]
+    for lane in range(LANES):
+        for k in range(K):
+            q[k, lane] = succ[lanes[lane], s, k]
+    for t in range(t_ptr[s], t_ptr[s + 1]):
+        live = False
+        for lane in range(n):
+            live |= out[lanes[lane]] != -math.inf
+        if not live:
+            return
+        b, lo, hi = t_b[t], t_lo[t], t_hi[t]
+        _window(s, b, lo, hi, sup, ev, eptr, edges, rows, alpha, logc, q, v, tmp, lacc)
+        ref = math.log(_dot(alpha[b, hi + 1], beta[b, hi + 1]))
+        for lane in range(n):
+            d = 0.0
             for w in range(W):
-                x = tmp[c, w] * ev[b, u + 1, w] * inv
-                v[c, w] = x
-                total += x
-            if total <= 0.0:  # impossible: swap the last candidate in
-                out[cand[c]] = -math.inf
-                m -= 1
-                cand[c], lacc[c] = cand[m], lacc[m]
-                for w in range(W):
-                    tmp[c, w], v[c, w] = tmp[m, w], v[m, w]
-                continue
-            if tiny or total < 1e-100 or total > 1e100:  # rescale (exact: logged in lacc)
-                for w in range(W):
-                    v[c, w] /= total
-                lacc[c] += math.log(total) - (lc if tiny else 0.0)
-            c += 1
-    return m
+                d += v[w, lane] * beta[b, hi + 1, w]
+            a = lanes[lane]
+            out[a] = out[a] + lacc[lane] + math.log(d) - ref if d > 0.0 else -math.inf
 
 
 @_jit
@@ -237,36 +260,24 @@ def score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ, pol, r
                 logc, beta, v, tmp, out):
     """out[a] = log p(y | pol with pol[s] = a) - log p(y | pol) (-inf: impossible), summed
     over the trajectories whose posterior can visit s (the windows [t_lo, t_hi] of the touch
-    list of s); the candidates run together (``v``, ``tmp`` (A, W) scratch). The current
-    action's entry is 0 and costs nothing."""
+    list of s); the candidates run LANES at a time (``v``, ``tmp`` (W, LANES) scratch). The
+    current action's entry is 0 and costs nothing."""
     cand = np.empty(A, dtype=np.int64)
-    lacc = np.empty(A)
+    lanes = np.empty(LANES, dtype=np.int64)
+    q = np.empty((succ.shape[2], LANES))
+    lacc = np.empty(LANES)
     m = 0
     for a in range(A):
         out[a] = 0.0
         if a != pol[s]:
             cand[m] = a
             m += 1
-    for n in range(t_ptr[s], t_ptr[s + 1]):
-        if m == 0:
-            break
-        b, lo, hi = t_b[n], t_lo[n], t_hi[n]
-        m = _window(s, b, lo, hi, sup, ev, eptr, edges, succ, rows, alpha, logc, cand, m, v,
-                    tmp, lacc, out)
-        ref = math.log(_dot(alpha[b, hi + 1], beta[b, hi + 1]))
-        c = 0
-        while c < m:
-            d = _dot(v[c], beta[b, hi + 1])
-            if d > 0.0:
-                out[cand[c]] += lacc[c] + math.log(d) - ref
-                c += 1
-            else:
-                out[cand[c]] = -math.inf
-                m -= 1
-                cand[c] = cand[m]
-                for w in range(v.shape[1]):
-                    v[c, w] = v[m, w]
-                lacc[c] = lacc[m]
+    for start in range(0, m, LANES):
+        n = min(LANES, m - start)
+        for lane in range(LANES):
+            lanes[lane] = cand[start + min(lane, n - 1)]
+        _score_block(s, lanes, n, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ, rows,
+                     alpha, logc, beta, q, v, tmp, lacc, out)
 
 
 @_jit
@@ -312,7 +323,7 @@ def compiled_sweep(order, u, A, unary, nb_ptr, nb_idx, nb_w, t_ptr, t_b, t_lo, t
     ``nb_w`` (already times beta) on a CSR neighbour list: ``record[n]`` gets the normalised
     log conditional of update n; ``pol`` is updated in place."""
     W = sup.shape[2]
-    v, tmp = np.empty((A, W)), np.empty((A, W))
+    v, tmp = np.empty((W, LANES)), np.empty((W, LANES))
     lik = np.empty(A)
     p = np.empty(A)
     for n in range(order.shape[0]):

@@ -45,7 +45,7 @@ class MessageCache:
         self.logc = np.zeros((B, T))
         self.policy: np.ndarray | None = None
         self.rows = np.zeros(support.idx.shape)  # successor rows of the policy's chain
-        self._v, self._tmp = np.empty((n_actions, W)), np.empty((n_actions, W))
+        self._v, self._tmp = np.empty((W, K.LANES)), np.empty((W, K.LANES))
         self._out = np.empty(n_actions)
 
     def rebuild(self, policy: np.ndarray) -> None:

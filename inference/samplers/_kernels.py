@@ -119,9 +119,9 @@ def _step(v, out, b, u, sup, ev, eptr, edges, rows):
 
 
 @_jit
-def forward(b, start, sup, ev, lengths, eptr, edges, rows, init, alpha, logc):
-    """Refill alpha[b, t], logc[b, t] for t > start (t >= 0 when start < 0) under the chain of
-    successor rows ``rows`` (S, K). False if the trajectory is impossible."""
+def forward(b, start, upto, sup, ev, eptr, edges, rows, init, alpha, logc):
+    """Refill alpha[b, t], logc[b, t] for start < t <= upto (t >= 0 when start < 0) under the
+    chain of successor rows ``rows`` (S, K). False if the trajectory is impossible."""
     W = sup.shape[2]
     if start < 0:
         total = 0.0
@@ -135,7 +135,7 @@ def forward(b, start, sup, ev, lengths, eptr, edges, rows, init, alpha, logc):
             alpha[b, 0, w] /= total
         logc[b, 0] = math.log(total)
         start = 0
-    for u in range(start, lengths[b] - 1):
+    for u in range(start, upto):
         lc = _step(alpha[b, u], alpha[b, u + 1], b, u, sup, ev, eptr, edges, rows)
         if lc == -math.inf:
             return False
@@ -144,15 +144,16 @@ def forward(b, start, sup, ev, lengths, eptr, edges, rows, init, alpha, logc):
 
 
 @_jit
-def backward(b, stop, sup, ev, lengths, eptr, edges, rows, beta):
-    """Refill beta[b, t] for t <= stop (from beta[b, stop + 1]; all t when stop >= L - 1)."""
+def backward(b, stop, down, sup, ev, lengths, eptr, edges, rows, beta):
+    """Refill beta[b, t] for down <= t <= stop (from beta[b, stop + 1]; from the last step
+    when stop >= L - 1)."""
     T, W = sup.shape[1], sup.shape[2]
     L = lengths[b]
     if stop >= L - 1:
         for w in range(W):
             beta[b, L - 1, w] = 1.0 if sup[b, L - 1, w] >= 0 else 0.0
         stop = L - 2
-    for u in range(stop, -1, -1):
+    for u in range(stop, down - 1, -1):
         for w in range(W):
             beta[b, u, w] = 0.0
         for e in range(eptr[b * T + u], eptr[b * T + u + 1]):
@@ -289,9 +290,21 @@ def refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, eptr, edges, succ, pol,
     ok = True
     for n in range(t_ptr[s], t_ptr[s + 1]):
         b, lo, hi = t_b[n], t_lo[n], t_hi[n]
-        ok &= forward(b, lo, sup, ev, lengths, eptr, edges, rows, init, alpha, logc)
-        backward(b, hi, sup, ev, lengths, eptr, edges, rows, beta)
+        ok &= forward(b, lo, lengths[b] - 1, sup, ev, eptr, edges, rows, init, alpha, logc)
+        backward(b, hi, 0, sup, ev, lengths, eptr, edges, rows, beta)
     return ok
+
+
+@_inline
+def _valid(b, upto, down, sup, ev, lengths, eptr, edges, rows, init, alpha, logc, beta, fv, bv):
+    """Bring the lazily refreshed messages of trajectory b up to date where needed: alpha and
+    logc for t <= upto (valid for t <= fv[b]), beta for t >= down (valid for t >= bv[b])."""
+    if fv[b] < upto:
+        forward(b, fv[b], upto, sup, ev, eptr, edges, rows, init, alpha, logc)
+        fv[b] = upto
+    if bv[b] > down:
+        backward(b, bv[b] - 1, down, sup, ev, lengths, eptr, edges, rows, beta)
+        bv[b] = down
 
 
 @_inline
@@ -321,20 +334,31 @@ def compiled_sweep(order, u, A, unary, nb_ptr, nb_idx, nb_w, t_ptr, t_b, t_lo, t
                    lengths, eptr, edges, succ, pol, rows, init, alpha, logc, beta, record):
     """A collapsed sweep under a prior with unary ``unary`` (S, A) and Potts couplings
     ``nb_w`` (already times beta) on a CSR neighbour list: ``record[n]`` gets the normalised
-    log conditional of update n; ``pol`` is updated in place."""
+    log conditional of update n; ``pol`` is updated in place. An accepted change only marks
+    the messages it invalidates (after step t_lo forward, up to t_hi backward, per touched
+    trajectory); they are recomputed when a later update reads them, all by the end."""
     W = sup.shape[2]
     v, tmp = np.empty((W, LANES)), np.empty((W, LANES))
     lik = np.empty(A)
     p = np.empty(A)
+    fv, bv = lengths - 1, np.zeros_like(lengths)
     for n in range(order.shape[0]):
         s = order[n]
+        for t in range(t_ptr[s], t_ptr[s + 1]):
+            _valid(t_b[t], t_hi[t] + 1, t_hi[t] + 1, sup, ev, lengths, eptr, edges, rows, init,
+                   alpha, logc, beta, fv, bv)
         score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ, pol, rows, alpha,
                     logc, beta, v, tmp, lik)
         new = _prior_draw(s, lik, unary, nb_ptr, nb_idx, nb_w, pol, p, record[n], u[n])
-        if new != pol[s]:
+        if new != pol[s]:  # possible: its conditional is positive
             pol[s] = new
-            refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, eptr, edges, succ, pol, rows,
-                    init, alpha, logc, beta)
+            rows[s] = succ[new, s]
+            for t in range(t_ptr[s], t_ptr[s + 1]):
+                fv[t_b[t]] = min(fv[t_b[t]], t_lo[t])
+                bv[t_b[t]] = max(bv[t_b[t]], t_hi[t] + 1)
+    for b in range(lengths.shape[0]):
+        _valid(b, lengths[b] - 1, 0, sup, ev, lengths, eptr, edges, rows, init, alpha, logc,
+               beta, fv, bv)
 
 
 @_jit

@@ -54,11 +54,11 @@ class MessageCache:
         self.policy = policy.astype(np.int64).copy()
         self.rows[:] = s.succ[self.policy, np.arange(len(self.policy))]
         for b in range(len(s.lengths)):
-            if not K.forward(b, -1, s.sup, s.ev, s.lengths, s.eptr, s.edges, self.rows,
-                             s.init, self.alpha, self.logc):
+            if not K.forward(b, -1, int(s.lengths[b]) - 1, s.sup, s.ev, s.eptr, s.edges,
+                             self.rows, s.init, self.alpha, self.logc):
                 self.policy = None
                 raise ImpossibleData(f"trajectory {b} is impossible under the policy")
-            K.backward(b, int(s.lengths[b]) - 1, s.sup, s.ev, s.lengths, s.eptr, s.edges,
+            K.backward(b, int(s.lengths[b]) - 1, 0, s.sup, s.ev, s.lengths, s.eptr, s.edges,
                        self.rows, self.beta)
 
     def sync(self, policy: np.ndarray) -> None:

@@ -119,9 +119,10 @@ def _step(v, out, b, u, sup, ev, eptr, edges, rows):
 
 
 @_jit
-def forward(b, start, upto, sup, ev, eptr, edges, rows, init, alpha, logc):
+def forward(b, start, upto, sup, ev, eptr, edges, rows, init, alpha, logc, cinv):
     """Refill alpha[b, t], logc[b, t] for start < t <= upto (t >= 0 when start < 0) under the
-    chain of successor rows ``rows`` (S, K). False if the trajectory is impossible."""
+    chain of successor rows ``rows`` (S, K), and ``cinv = exp(-logc)`` there. False if the
+    trajectory is impossible."""
     W = sup.shape[2]
     if start < 0:
         total = 0.0
@@ -133,13 +134,13 @@ def forward(b, start, upto, sup, ev, eptr, edges, rows, init, alpha, logc):
             return False
         for w in range(W):
             alpha[b, 0, w] /= total
-        logc[b, 0] = math.log(total)
+        logc[b, 0], cinv[b, 0] = math.log(total), 1.0 / total
         start = 0
     for u in range(start, upto):
         lc = _step(alpha[b, u], alpha[b, u + 1], b, u, sup, ev, eptr, edges, rows)
         if lc == -math.inf:
             return False
-        logc[b, u + 1] = lc
+        logc[b, u + 1], cinv[b, u + 1] = lc, math.exp(-lc)
     return True
 
 
@@ -198,7 +199,7 @@ def _propagate(s, b, u, sup, eptr, edges, rows, q, v, tmp):
 
 
 @_inline
-def _window(s, b, lo, hi, sup, ev, eptr, edges, rows, alpha, logc, q, v, tmp, lacc):
+def _window(s, b, lo, hi, sup, ev, eptr, edges, rows, alpha, logc, cinv, q, v, tmp, lacc):
     """Run the lanes' filters over steps lo..hi of trajectory b from ``alpha[b, lo]``, scaled
     by the current policy's normalisers: ``v[:, l] exp(lacc[l])`` = alpha'_u prod_u' c'/c
     (exact rescaling against under- and overflow; a lane that makes the trajectory impossible
@@ -212,8 +213,8 @@ def _window(s, b, lo, hi, sup, ev, eptr, edges, rows, alpha, logc, q, v, tmp, la
     for u in range(lo, hi + 1):
         _propagate(s, b, u, sup, eptr, edges, rows, q, v, tmp)
         lc = logc[b, u + 1]
-        tiny = lc <= -700.0  # exp(-lc) would overflow: normalise explicitly
-        inv = 1.0 if tiny else math.exp(-lc)
+        tiny = lc <= -700.0  # 1 / c would overflow: normalise explicitly
+        inv = 1.0 if tiny else cinv[b, u + 1]
         for lane in range(LANES):
             total[lane] = 0.0
         for w in range(W):
@@ -232,7 +233,7 @@ def _window(s, b, lo, hi, sup, ev, eptr, edges, rows, alpha, logc, q, v, tmp, la
 
 @_inline
 def _score_block(s, lanes, n, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ, rows, alpha,
-                 logc, beta, q, v, tmp, lacc, out):
+                 logc, cinv, beta, q, v, tmp, lacc, out):
     """Add to out[lanes[l]], l < n, the log likelihood ratios of the candidates in ``lanes``
     (LANES entries, padded by repeats) over the touch list of s (-inf: impossible)."""
     W, K = sup.shape[2], q.shape[0]
@@ -246,7 +247,7 @@ def _score_block(s, lanes, n, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ
         if not live:
             return
         b, lo, hi = t_b[t], t_lo[t], t_hi[t]
-        _window(s, b, lo, hi, sup, ev, eptr, edges, rows, alpha, logc, q, v, tmp, lacc)
+        _window(s, b, lo, hi, sup, ev, eptr, edges, rows, alpha, logc, cinv, q, v, tmp, lacc)
         ref = math.log(_dot(alpha[b, hi + 1], beta[b, hi + 1]))
         for lane in range(n):
             d = 0.0
@@ -258,7 +259,7 @@ def _score_block(s, lanes, n, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ
 
 @_jit
 def score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ, pol, rows, alpha,
-                logc, beta, v, tmp, out):
+                logc, cinv, beta, v, tmp, out):
     """out[a] = log p(y | pol with pol[s] = a) - log p(y | pol) (-inf: impossible), summed
     over the trajectories whose posterior can visit s (the windows [t_lo, t_hi] of the touch
     list of s); the candidates run LANES at a time (``v``, ``tmp`` (W, LANES) scratch). The
@@ -278,29 +279,30 @@ def score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ, pol, r
         for lane in range(LANES):
             lanes[lane] = cand[start + min(lane, n - 1)]
         _score_block(s, lanes, n, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ, rows,
-                     alpha, logc, beta, q, v, tmp, lacc, out)
+                     alpha, logc, cinv, beta, q, v, tmp, lacc, out)
 
 
 @_jit
 def refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, eptr, edges, succ, pol, rows, init,
-            alpha, logc, beta):
+            alpha, logc, cinv, beta):
     """Set ``rows[s]`` to action ``pol[s]``'s and refresh the messages of the trajectories
     touching s; False if one became impossible (the caller made sure it did not)."""
     rows[s] = succ[pol[s], s]
     ok = True
     for n in range(t_ptr[s], t_ptr[s + 1]):
         b, lo, hi = t_b[n], t_lo[n], t_hi[n]
-        ok &= forward(b, lo, lengths[b] - 1, sup, ev, eptr, edges, rows, init, alpha, logc)
+        ok &= forward(b, lo, lengths[b] - 1, sup, ev, eptr, edges, rows, init, alpha, logc, cinv)
         backward(b, hi, 0, sup, ev, lengths, eptr, edges, rows, beta)
     return ok
 
 
 @_inline
-def _valid(b, upto, down, sup, ev, lengths, eptr, edges, rows, init, alpha, logc, beta, fv, bv):
+def _valid(b, upto, down, sup, ev, lengths, eptr, edges, rows, init, alpha, logc, cinv, beta,
+           fv, bv):
     """Bring the lazily refreshed messages of trajectory b up to date where needed: alpha and
     logc for t <= upto (valid for t <= fv[b]), beta for t >= down (valid for t >= bv[b])."""
     if fv[b] < upto:
-        forward(b, fv[b], upto, sup, ev, eptr, edges, rows, init, alpha, logc)
+        forward(b, fv[b], upto, sup, ev, eptr, edges, rows, init, alpha, logc, cinv)
         fv[b] = upto
     if bv[b] > down:
         backward(b, bv[b] - 1, down, sup, ev, lengths, eptr, edges, rows, beta)
@@ -331,7 +333,7 @@ def _prior_draw(s, lp, unary, nb_ptr, nb_idx, nb_w, pol, p, record, u):
 
 @_jit
 def compiled_sweep(order, u, A, unary, nb_ptr, nb_idx, nb_w, t_ptr, t_b, t_lo, t_hi, sup, ev,
-                   lengths, eptr, edges, succ, pol, rows, init, alpha, logc, beta, record):
+                   lengths, eptr, edges, succ, pol, rows, init, alpha, logc, cinv, beta, record):
     """A collapsed sweep under a prior with unary ``unary`` (S, A) and Potts couplings
     ``nb_w`` (already times beta) on a CSR neighbour list: ``record[n]`` gets the normalised
     log conditional of update n; ``pol`` is updated in place. An accepted change only marks
@@ -346,9 +348,9 @@ def compiled_sweep(order, u, A, unary, nb_ptr, nb_idx, nb_w, t_ptr, t_b, t_lo, t
         s = order[n]
         for t in range(t_ptr[s], t_ptr[s + 1]):
             _valid(t_b[t], t_hi[t] + 1, t_hi[t] + 1, sup, ev, lengths, eptr, edges, rows, init,
-                   alpha, logc, beta, fv, bv)
+                   alpha, logc, cinv, beta, fv, bv)
         score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ, pol, rows, alpha,
-                    logc, beta, v, tmp, lik)
+                    logc, cinv, beta, v, tmp, lik)
         new = _prior_draw(s, lik, unary, nb_ptr, nb_idx, nb_w, pol, p, record[n], u[n])
         if new != pol[s]:  # possible: its conditional is positive
             pol[s] = new
@@ -358,7 +360,7 @@ def compiled_sweep(order, u, A, unary, nb_ptr, nb_idx, nb_w, t_ptr, t_b, t_lo, t
                 bv[t_b[t]] = max(bv[t_b[t]], t_hi[t] + 1)
     for b in range(lengths.shape[0]):
         _valid(b, lengths[b] - 1, 0, sup, ev, lengths, eptr, edges, rows, init, alpha, logc,
-               beta, fv, bv)
+               cinv, beta, fv, bv)
 
 
 @_jit

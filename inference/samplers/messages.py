@@ -43,6 +43,7 @@ class MessageCache:
         self.alpha = np.zeros((B, T, W))
         self.beta = np.zeros((B, T, W))
         self.logc = np.zeros((B, T))
+        self.cinv = np.zeros((B, T))  # exp(-logc)
         self.policy: np.ndarray | None = None
         self.rows = np.zeros(support.idx.shape)  # successor rows of the policy's chain
         self._v, self._tmp = np.empty((W, K.LANES)), np.empty((W, K.LANES))
@@ -55,7 +56,7 @@ class MessageCache:
         self.rows[:] = s.succ[self.policy, np.arange(len(self.policy))]
         for b in range(len(s.lengths)):
             if not K.forward(b, -1, int(s.lengths[b]) - 1, s.sup, s.ev, s.eptr, s.edges,
-                             self.rows, s.init, self.alpha, self.logc):
+                             self.rows, s.init, self.alpha, self.logc, self.cinv):
                 self.policy = None
                 raise ImpossibleData(f"trajectory {b} is impossible under the policy")
             K.backward(b, int(s.lengths[b]) - 1, 0, s.sup, s.ev, s.lengths, s.eptr, s.edges,
@@ -73,7 +74,7 @@ class MessageCache:
             self.policy[state] = policy[state]
             if not K.refresh(state, s.t_ptr, s.t_b, s.t_lo, s.t_hi, s.sup, s.ev, s.lengths,
                              s.eptr, s.edges, s.succ, self.policy, self.rows, s.init,
-                             self.alpha, self.logc, self.beta):
+                             self.alpha, self.logc, self.cinv, self.beta):
                 self.policy = None
                 raise ImpossibleData("a trajectory is impossible under the policy")
 
@@ -81,8 +82,8 @@ class MessageCache:
         """(A,) ``log p(y | pi with pi_state = a) - log p(y | pi)`` (-inf: impossible)."""
         s = self.s
         K.score_entry(state, self.A, s.t_ptr, s.t_b, s.t_lo, s.t_hi, s.sup, s.ev, s.eptr,
-                      s.edges, s.succ, self.policy, self.rows, self.alpha, self.logc, self.beta,
-                      self._v, self._tmp, self._out)
+                      s.edges, s.succ, self.policy, self.rows, self.alpha, self.logc, self.cinv,
+                      self.beta, self._v, self._tmp, self._out)
         return self._out.copy()
 
     def log_likelihood(self) -> float:
@@ -97,7 +98,7 @@ class MessageCache:
         record = np.empty((len(order), self.A))
         K.compiled_sweep(order, u, self.A, unary, *pairs, s.t_ptr, s.t_b, s.t_lo, s.t_hi, s.sup,
                          s.ev, s.lengths, s.eptr, s.edges, s.succ, self.policy, self.rows,
-                         s.init, self.alpha, self.logc, self.beta, record)
+                         s.init, self.alpha, self.logc, self.cinv, self.beta, record)
         return record
 
 

@@ -6,7 +6,8 @@
 * Dirichlet tables (blocked and collapsed samplers): posterior means equal Gauss-Jacobi
   quadrature of ``p(y | pi) Dirichlet(pi)`` on 2 and 3 states;
 * the collapsed conditional equals a direct recomputation of every candidate's likelihood, with
-  missing observations, structural zeros and continuous observations;
+  missing observations, structural zeros and continuous observations; so do the conditionals
+  and draws of the compiled sweep on random tiny problems (hypothesis);
 * chains are reproducible per seed, mix (R-hat < 1.01), save and load exactly.
 """
 
@@ -16,6 +17,8 @@ import numpy as np
 import pytest
 import torch
 from bayes_problems import grid, quadrature, two_action_chain
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import inference
 import models
@@ -97,23 +100,69 @@ def problems():
     yield mg, mg.simulate(torch.tensor([1, 3, 1, 0, 0, 2]), 2, 6, seed=4)
 
 
+def direct_conditional(model, demos, prior, policy, index):
+    """(A,) normalised log conditional of entry ``index`` by rescoring every candidate table on
+    all the data (``model.log_likelihood``; -inf where the data are impossible)."""
+    cands = policy.repeat(model.n_actions, 1)
+    cands[:, index] = torch.arange(model.n_actions)
+    ll = torch.stack([model.log_likelihood(demos, c).sum() if
+                      torch.isfinite(model.score(demos, c[None])).all() else
+                      torch.tensor(-np.inf, dtype=torch.float64) for c in cands])
+    joint = ll + prior.log_prob_many(cands, model.n_actions)
+    return joint - torch.logsumexp(joint, 0)
+
+
+def assert_same_conditional(got, want):
+    assert torch.equal(torch.isinf(got), torch.isinf(want)), (got, want)
+    fin = torch.isfinite(want)
+    assert torch.allclose(got[fin], want[fin], atol=1e-10, rtol=0), (got, want)
+
+
 @pytest.mark.parametrize("case", range(3))
 def test_collapsed_conditional_equals_direct_likelihoods(case):
     model, demos = list(problems())[case]
     prior = Potts(model.env.neighbors, 0.6)
     policy = inference.em(model, demos).policy
     for index in range(model.n_states):
-        got = conditional(model, demos, prior, policy, index)
-        cands = policy.repeat(model.n_actions, 1)
-        cands[:, index] = torch.arange(model.n_actions)
-        ll = torch.stack([model.log_likelihood(demos, c).sum() if
-                          torch.isfinite(model.score(demos, c[None])).all() else
-                          torch.tensor(-np.inf, dtype=torch.float64) for c in cands])
-        joint = ll + prior.log_prob_many(cands, model.n_actions)
-        want = joint - torch.logsumexp(joint, 0)
-        assert torch.equal(torch.isinf(got), torch.isinf(want))
-        fin = torch.isfinite(want)
-        assert torch.allclose(got[fin], want[fin], atol=1e-10, rtol=0)
+        assert_same_conditional(conditional(model, demos, prior, policy, index),
+                                direct_conditional(model, demos, prior, policy, index))
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 10**6), slip=st.sampled_from([0.0, 0.1]),
+       missing=st.sampled_from([0.0, 0.3]))
+def test_fast_conditionals_and_sweep_equal_full_rescoring(seed, slip, missing):
+    """Random tiny problems (deterministic moves: structural zeros; missing observations), at a
+    random table under which the data are possible: every conditional of the cached-message
+    path and every update of the compiled sweep (with its lazily refreshed messages) equals
+    rescoring all the data, and the sweep draws what inverse-CDF draws from those give."""
+    g = torch.Generator().manual_seed(seed)
+    env = models.GridWorld(2, 3, slip=slip)
+    model = models.PolicyRecognition(env, models.NeighborNoise(env, 0.7))
+    truth = torch.randint(0, 4, (6,), generator=g)
+    demos = model.simulate(truth, 3, 7, seed=seed)
+    y = [torch.where(torch.rand(len(o), generator=g) < missing, -1, o)
+         for o in demos.observations]
+    demos = models.Demonstrations(y)
+    policy = torch.randint(0, 4, (6,), generator=g)
+    if not torch.isfinite(model.score(demos, policy[None])).all():
+        policy = truth
+    prior = Potts(env.neighbors, 0.6)
+    for index in range(6):
+        assert_same_conditional(conditional(model, demos, prior, policy, index),
+                                direct_conditional(model, demos, prior, policy, index))
+    order = torch.randperm(6, generator=g).repeat(2)
+    record = []
+    got = sweep(model, demos, prior, policy, order, torch.Generator().manual_seed(seed), record)
+    u = torch.rand(len(order), generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    current = policy.clone()
+    for n, (index, log_p) in enumerate(record):
+        want = direct_conditional(model, demos, prior, current, index)
+        assert_same_conditional(log_p, want)
+        p = want.exp()
+        current[index] = int(min(int((p.cumsum(0) <= u[n] * p.sum()).sum()),
+                                 int(p.nonzero().max())))
+    assert torch.equal(got, current)
 
 
 def test_sweep_is_reproducible_and_matches_the_direct_sampler():

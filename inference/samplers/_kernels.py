@@ -98,23 +98,24 @@ def successor_edges(sup, lengths, idx):
 
 
 @_inline
-def _step(v, out, b, u, sup, ev, eptr, edges, rows):
-    """out = normalised (v P) * e at step u + 1 of trajectory b, ``P`` given by its successor
-    rows ``rows`` (S, K); returns log of the normaliser (-inf if zero)."""
+def _step(msg, r, b, u, sup, ev, eptr, edges, rows):
+    """msg[r, u + 1] = normalised (msg[r, u] P) * e at step u + 1 of trajectory b, ``P`` given
+    by its successor rows ``rows`` (S, K); returns log of the normaliser (-inf if zero).
+    (Indices, not row views: a view per step would cost reference counting.)"""
     W, T = sup.shape[2], sup.shape[1]
     for w in range(W):
-        out[w] = 0.0
+        msg[r, u + 1, w] = 0.0
     for e in range(eptr[b * T + u], eptr[b * T + u + 1]):
         w = edges[e, 0]
-        out[edges[e, 2]] += v[w] * rows[sup[b, u, w], edges[e, 1]]
+        msg[r, u + 1, edges[e, 2]] += msg[r, u, w] * rows[sup[b, u, w], edges[e, 1]]
     total = 0.0
     for w in range(W):
-        out[w] *= ev[b, u + 1, w]
-        total += out[w]
+        msg[r, u + 1, w] *= ev[b, u + 1, w]
+        total += msg[r, u + 1, w]
     if total <= 0.0:
         return -math.inf
     for w in range(W):
-        out[w] /= total
+        msg[r, u + 1, w] /= total
     return math.log(total)
 
 
@@ -137,7 +138,7 @@ def forward(b, start, upto, sup, ev, eptr, edges, rows, init, alpha, logc, cinv)
         logc[b, 0], cinv[b, 0] = math.log(total), 1.0 / total
         start = 0
     for u in range(start, upto):
-        lc = _step(alpha[b, u], alpha[b, u + 1], b, u, sup, ev, eptr, edges, rows)
+        lc = _step(alpha, b, b, u, sup, ev, eptr, edges, rows)
         if lc == -math.inf:
             return False
         logc[b, u + 1], cinv[b, u + 1] = lc, math.exp(-lc)
@@ -375,7 +376,8 @@ def ffbs(bs, rows, table, sup, ev, lengths, idx, eptr, edges, succ, init, u, pat
     B, T, W = sup.shape
     S, A = table.shape
     K = idx.shape[1]
-    alpha = np.empty((T, W))
+    msg = np.empty((1, T, W))  # the filter, as one row for _step
+    alpha = msg[0]
     wts = np.empty(max(W, A))
     total_ll = 0.0
     for b in bs:
@@ -390,7 +392,7 @@ def ffbs(bs, rows, table, sup, ev, lengths, idx, eptr, edges, succ, init, u, pat
         alpha[0] /= total
         total_ll += math.log(total)
         for t in range(L - 1):
-            lc = _step(alpha[t], alpha[t + 1], b, t, sup, ev, eptr, edges, rows)
+            lc = _step(msg, 0, b, t, sup, ev, eptr, edges, rows)
             if lc == -math.inf:
                 return -math.inf
             total_ll += lc

@@ -66,7 +66,7 @@ def successor_edges(sup, lengths, idx):
     S, K = idx.shape
     where = np.full(S, -1, dtype=np.int64)
     ptr = np.zeros(B * T + 1, dtype=np.int64)
-    edges = np.empty((0, 3), dtype=np.int32)
+    edges = np.empty((0, 3), dtype=np.uint32)
     for fill in range(2):  # count, then fill
         n = 0
         for b in range(B):
@@ -93,7 +93,7 @@ def successor_edges(sup, lengths, idx):
                     where[sup[b, t + 1, w]] = -1
         ptr[B * T] = n
         if not fill:
-            edges = np.empty((n, 3), dtype=np.int32)
+            edges = np.empty((n, 3), dtype=np.uint32)
     return ptr, edges
 
 
@@ -199,7 +199,7 @@ def _propagate(s, b, u, sup, eptr, edges, rows, q, v, tmp):
                 tmp[j, lane] += v[w, lane] * p
 
 
-@_inline
+@_jit  # not inlined: its loop keeps its registers
 def _window(s, b, lo, hi, sup, ev, eptr, edges, rows, alpha, logc, cinv, q, v, tmp, lacc):
     """Run the lanes' filters over steps lo..hi of trajectory b from ``alpha[b, lo]``, scaled
     by the current policy's normalisers: ``v[:, l] exp(lacc[l])`` = alpha'_u prod_u' c'/c

@@ -3,7 +3,9 @@
 1. **Sweep cost on W1** (20x20 GridWorld, slip 0.1, NeighborNoise 0.8, 50 trajectories x 100
    steps, a random deterministic policy): one collapsed-Gibbs sweep (400 conditionals, Uniform
    and Potts priors), one data-augmentation sweep, one blocked-Gibbs sweep (Dirichlet(1)),
-   each against one E-step (``model.statistics``, what EM runs) on the same problem; medians.
+   each against one E-step (``model.statistics``, what EM runs) on the same problem; medians
+   of wall-clock and of this thread's CPU time (the CPU-time ratio is the one that holds on a
+   shared, loaded machine).
 2. **Mixing, collapsed versus data augmentation** (3x3 grid, 4 trajectories x 10 steps,
    Uniform and Potts(1) priors, 4 chains x 2000 draws): max R-hat and min bulk ESS over the
    action indicators, ESS of the log-likelihood trace, seconds: the numbers that pick
@@ -31,14 +33,16 @@ from inference.samplers import chains, reference, sweep  # noqa: E402
 from models.priors import Dirichlet, Potts, Uniform  # noqa: E402
 
 
-def _median(fn, repeat: int) -> float:
+def _median(fn, repeat: int) -> tuple[float, float]:
+    """(median wall-clock seconds, median CPU seconds of this thread) of ``fn()``."""
     fn()  # warm-up (compilation, caches)
-    times = []
+    wall, cpu = [], []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+        cpu.append(time.thread_time() - c)
+        wall.append(time.perf_counter() - t)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def w1(seed: int = 0):
@@ -48,7 +52,7 @@ def w1(seed: int = 0):
     return env, model, policy, model.simulate(policy, 50, 100, seed=seed)
 
 
-def sweep_costs(repeat: int) -> list[tuple[str, float]]:
+def sweep_costs(repeat: int) -> list[tuple[str, tuple[float, float]]]:
     env, model, policy, demos = w1()
     gen = torch.Generator().manual_seed(0)
     rng = np.random.default_rng(0)
@@ -122,11 +126,11 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     rows = sweep_costs(args.repeat)
-    base = rows[0][1]
+    (base, base_cpu) = rows[0][1]
     print("## W1 sweep cost (20x20, 50 x 100), median seconds; ratio to one E-step\n")
-    print("| case | seconds | / E-step |\n|---|---|---|")
-    for name, sec in rows:
-        print(f"| {name} | {sec:.4f} | {sec / base:.2f}x |")
+    print("| case | seconds | / E-step | CPU seconds | / E-step (CPU) |\n|---|---|---|---|---|")
+    for name, (sec, cpu) in rows:
+        print(f"| {name} | {sec:.4f} | {sec / base:.2f}x | {cpu:.4f} | {cpu / base_cpu:.2f}x |")
     print("\n## Mixing on 3x3 (4 x 10 steps), 4 chains x", args.draws, "draws\n")
     print("| prior | method | max R-hat | min ESS (indicators) | ESS (log-lik) | "
           "max abs err vs exact | seconds |\n|---|---|---|---|---|---|---|")

@@ -13,6 +13,13 @@ where ``alpha'`` is the filter re-run from ``alpha_lo`` (which does not involve 
 ``pi_s`` costs O(window x W x K) per trajectory that can visit ``s`` (none for a state no
 observation allows), and only an accepted change re-runs those trajectories' messages. The
 result is exact: the same numbers as scoring every candidate on every trajectory.
+
+The candidates run together, ``LANES`` at a time, over each step's edge list (transitions
+between allowed states only), each filter scaled by the current policy's normalisers ``1 / c_u``
+(kept as ``cinv``) and rescaled exactly when it drifts. Inside the compiled sweep an accepted
+change only marks the messages it invalidates (forward after ``lo``, backward up to ``hi + 1``,
+per touched trajectory); a later update recomputes what it reads, and the sweep ends with every
+message current: the cache is then the same as after eager refreshes.
 """
 
 from __future__ import annotations

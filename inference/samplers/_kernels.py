@@ -100,7 +100,7 @@ def successor_edges(sup, lengths, idx):
 @_inline
 def _step(msg, r, b, u, sup, ev, eptr, edges, rows):
     """msg[r, u + 1] = normalised (msg[r, u] P) * e at step u + 1 of trajectory b, ``P`` given
-    by its successor rows ``rows`` (S, K); returns log of the normaliser (-inf if zero).
+    by its successor rows ``rows`` (S, K); returns the normaliser (0: impossible).
     (Indices, not row views: a view per step would cost reference counting.)"""
     W, T = sup.shape[2], sup.shape[1]
     for w in range(W):
@@ -113,10 +113,11 @@ def _step(msg, r, b, u, sup, ev, eptr, edges, rows):
         msg[r, u + 1, w] *= ev[b, u + 1, w]
         total += msg[r, u + 1, w]
     if total <= 0.0:
-        return -math.inf
+        return 0.0
+    inv = 1.0 / total
     for w in range(W):
-        msg[r, u + 1, w] /= total
-    return math.log(total)
+        msg[r, u + 1, w] *= inv
+    return total
 
 
 @_jit
@@ -138,10 +139,10 @@ def forward(b, start, upto, sup, ev, eptr, edges, rows, init, alpha, logc, cinv)
         logc[b, 0], cinv[b, 0] = math.log(total), 1.0 / total
         start = 0
     for u in range(start, upto):
-        lc = _step(alpha, b, b, u, sup, ev, eptr, edges, rows)
-        if lc == -math.inf:
+        c = _step(alpha, b, b, u, sup, ev, eptr, edges, rows)
+        if c <= 0.0:
             return False
-        logc[b, u + 1], cinv[b, u + 1] = lc, math.exp(-lc)
+        logc[b, u + 1], cinv[b, u + 1] = math.log(c), 1.0 / c  # inf if c < 1e-308: unread
     return True
 
 
@@ -392,10 +393,10 @@ def ffbs(bs, rows, table, sup, ev, lengths, idx, eptr, edges, succ, init, u, pat
         alpha[0] /= total
         total_ll += math.log(total)
         for t in range(L - 1):
-            lc = _step(msg, 0, b, t, sup, ev, eptr, edges, rows)
-            if lc == -math.inf:
+            c = _step(msg, 0, b, t, sup, ev, eptr, edges, rows)
+            if c <= 0.0:
                 return -math.inf
-            total_ll += lc
+            total_ll += math.log(c)
         paths[b, :] = -1
         slot = _draw(alpha[L - 1], W, u[b, L - 1, 0])
         nxt = sup[b, L - 1, slot]

@@ -10,7 +10,8 @@ at t + 1). A step of the forward recursion costs O(edges) <= O(W K), without bra
 Messages (float64): ``alpha[b, t]`` the normalised filter p(s_t | y_1..t), ``logc[b, t]`` its log
 normaliser (so ``log p(y_b) = sum_t logc[b, t] + shift[b]``), ``beta[b, t]`` the backward
 message p(y_t+1.. | s_t) normalised on its own (only ratios at one time step are used, so its
-scale never enters a likelihood).
+scale never enters a likelihood); ``cinv[b, t] = 1 / c_t`` for the candidate filters of the
+collapsed scoring (:mod:`.messages`).
 
 Randomness comes in as uniforms drawn by the caller (reproducible generators); every draw is
 an inverse-CDF draw from exact (unnormalised) weights.
@@ -61,7 +62,7 @@ def successor_edges(sup, lengths, idx):
     """The transitions between allowed states as edge lists per step: ``(ptr, edges)`` with
     ``edges[e] = (w, k, w')`` for ``ptr[b * T + t] <= e < ptr[b * T + t + 1]`` whenever
     ``sup[b, t + 1, w'] == idx[sup[b, t, w], k]`` (the k-th successor of slot w is allowed at
-    t + 1), ordered by w; ``ptr`` (B T + 1,) int64, ``edges`` (E, 3) int32."""
+    t + 1), ordered by w; ``ptr`` (B T + 1,) int64, ``edges`` (E, 3) uint32."""
     B, T, W = sup.shape
     S, K = idx.shape
     where = np.full(S, -1, dtype=np.int64)

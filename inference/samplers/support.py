@@ -44,7 +44,7 @@ class Support:
     t_lo: np.ndarray  # first step t <= L - 2 at which the state is possible
     t_hi: np.ndarray  # last such step
     eptr: np.ndarray  # (B T + 1,) CSR pointer of the edges of step (b, t) at b * T + t
-    edges: np.ndarray  # (E, 3) int32 (w, k, w'): successor k of slot w at t is slot w' at t + 1
+    edges: np.ndarray  # (E, 3) uint32 (w, k, w'): successor k of slot w at t is slot w' at t + 1
 
     @property
     def shape(self) -> tuple[int, int, int]:

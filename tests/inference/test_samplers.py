@@ -128,6 +128,25 @@ def test_collapsed_conditional_equals_direct_likelihoods(case):
                                 direct_conditional(model, demos, prior, policy, index))
 
 
+def test_conditional_exact_when_candidate_filters_need_rescaling():
+    """One long trajectory of sharp continuous observations: the alternatives' likelihood
+    ratios reach e^-500, far below the filters' rescaling threshold (1e-100), and still equal
+    rescoring all the data."""
+    env = models.GridWorld(2, 3, slip=0.1)
+    model = models.PolicyRecognition(env, models.GaussianObservation(env, 0.15))
+    truth = torch.tensor([1, 3, 1, 0, 0, 2])
+    demos = model.simulate(truth, 1, 900, seed=4)
+    prior = Uniform()
+    lowest = 0.0
+    for index in range(6):
+        got = conditional(model, demos, prior, truth, index)
+        want = direct_conditional(model, demos, prior, truth, index)
+        assert torch.equal(torch.isinf(got), torch.isinf(want))
+        assert torch.allclose(got, want, atol=1e-8, rtol=0), (got, want)
+        lowest = min(lowest, float(want.min()))
+    assert lowest < -400  # the rescaling was exercised
+
+
 @settings(max_examples=12, deadline=None)
 @given(seed=st.integers(0, 10**6), slip=st.sampled_from([0.0, 0.1]),
        missing=st.sampled_from([0.0, 0.3]))

@@ -3,13 +3,15 @@
 The support form keeps, for each step ``(b, t)``, only the states the observation allows:
 ``sup[b, t, w]`` (-1 past the last one) with scaled evidence ``ev[b, t, w] = p(y_bt | s) /
 max_s p(y_bt | s)``; transitions come from the environment's successor table ``idx`` (S, K)
-and ``succ[a, s, k] = p(idx[s, k] | s, a)``. A step of the forward recursion costs O(W K),
-with a dense (S,) scratch vector that is zero between calls.
+and ``succ[a, s, k] = p(idx[s, k] | s, a)``, restricted to the allowed states by the edge
+lists of :func:`successor_edges` (``(w, k, w')``: the k-th successor of slot w at t is slot w'
+at t + 1). A step of the forward recursion costs O(edges) <= O(W K), without branches.
 
 Messages (float64): ``alpha[b, t]`` the normalised filter p(s_t | y_1..t), ``logc[b, t]`` its log
 normaliser (so ``log p(y_b) = sum_t logc[b, t] + shift[b]``), ``beta[b, t]`` the backward
 message p(y_t+1.. | s_t) normalised on its own (only ratios at one time step are used, so its
-scale never enters a likelihood).
+scale never enters a likelihood); ``cinv[b, t] = 1 / c_t`` for the candidate filters of the
+collapsed scoring (:mod:`.messages`).
 
 Randomness comes in as uniforms drawn by the caller (reproducible generators); every draw is
 an inverse-CDF draw from exact (unnormalised) weights.
@@ -22,8 +24,9 @@ import math
 import numpy as np
 from numba import njit
 
-_jit = njit(cache=True, nogil=True, error_model="numpy")
-_inline = njit(cache=True, nogil=True, error_model="numpy", inline="always")
+_FAST = {"contract", "reassoc", "nsz", "arcp"}  # no nnan/ninf: -inf is a value here
+_jit = njit(cache=True, nogil=True, error_model="numpy", fastmath=_FAST)
+_inline = njit(cache=True, nogil=True, error_model="numpy", fastmath=_FAST, inline="always")
 
 
 @_inline
@@ -54,42 +57,75 @@ def _prob(rows, idx, i, j):
     return p
 
 
+@_jit
+def successor_edges(sup, lengths, idx):
+    """The transitions between allowed states as edge lists per step: ``(ptr, edges)`` with
+    ``edges[e] = (w, k, w')`` for ``ptr[b * T + t] <= e < ptr[b * T + t + 1]`` whenever
+    ``sup[b, t + 1, w'] == idx[sup[b, t, w], k]`` (the k-th successor of slot w is allowed at
+    t + 1), ordered by w; ``ptr`` (B T + 1,) int64, ``edges`` (E, 3) uint32."""
+    B, T, W = sup.shape
+    S, K = idx.shape
+    where = np.full(S, -1, dtype=np.int64)
+    ptr = np.zeros(B * T + 1, dtype=np.int64)
+    edges = np.empty((0, 3), dtype=np.uint32)
+    for fill in range(2):  # count, then fill
+        n = 0
+        for b in range(B):
+            for t in range(T):
+                ptr[b * T + t] = n
+                if t >= lengths[b] - 1:
+                    continue
+                for w in range(W):
+                    if sup[b, t + 1, w] < 0:
+                        break
+                    where[sup[b, t + 1, w]] = w
+                for w in range(W):
+                    if sup[b, t, w] < 0:
+                        break
+                    for k in range(K):
+                        j = where[idx[sup[b, t, w], k]]
+                        if j >= 0:
+                            if fill:
+                                edges[n, 0], edges[n, 1], edges[n, 2] = w, k, j
+                            n += 1
+                for w in range(W):
+                    if sup[b, t + 1, w] < 0:
+                        break
+                    where[sup[b, t + 1, w]] = -1
+        ptr[B * T] = n
+        if not fill:
+            edges = np.empty((n, 3), dtype=np.uint32)
+    return ptr, edges
+
+
 @_inline
-def _step(v, out, b, u, sup, ev, idx, rows, scratch):
-    """out = normalised (v P) * e at step u + 1 of trajectory b, ``P`` given by its successor
-    rows ``rows`` (S, K); returns log of the normaliser (-inf if zero)."""
-    W, K = sup.shape[2], idx.shape[1]
+def _step(msg, r, b, u, sup, ev, eptr, edges, rows):
+    """msg[r, u + 1] = normalised (msg[r, u] P) * e at step u + 1 of trajectory b, ``P`` given
+    by its successor rows ``rows`` (S, K); returns the normaliser (0: impossible).
+    (Indices, not row views: a view per step would cost reference counting.)"""
+    W, T = sup.shape[2], sup.shape[1]
     for w in range(W):
-        i = sup[b, u, w]
-        if i < 0:
-            break
-        x = v[w]
-        if x == 0.0:
-            continue
-        for k in range(K):
-            scratch[idx[i, k]] += x * rows[i, k]
+        msg[r, u + 1, w] = 0.0
+    for e in range(eptr[b * T + u], eptr[b * T + u + 1]):
+        w = edges[e, 0]
+        msg[r, u + 1, edges[e, 2]] += msg[r, u, w] * rows[sup[b, u, w], edges[e, 1]]
     total = 0.0
     for w in range(W):
-        j = sup[b, u + 1, w]
-        out[w] = 0.0 if j < 0 else scratch[j] * ev[b, u + 1, w]
-        total += out[w]
-    for w in range(W):
-        i = sup[b, u, w]
-        if i < 0:
-            break
-        for k in range(K):
-            scratch[idx[i, k]] = 0.0
+        msg[r, u + 1, w] *= ev[b, u + 1, w]
+        total += msg[r, u + 1, w]
     if total <= 0.0:
-        return -math.inf
+        return 0.0
+    inv = 1.0 / total
     for w in range(W):
-        out[w] /= total
-    return math.log(total)
+        msg[r, u + 1, w] *= inv
+    return total
 
 
 @_jit
-def forward(b, start, sup, ev, lengths, idx, rows, init, alpha, logc, scratch):
-    """Refill alpha[b, t], logc[b, t] for t > start (t >= 0 when start < 0) under the chain of
-    successor rows ``rows`` (S, K). False if the trajectory is impossible."""
+def forward(b, start, upto, sup, ev, eptr, edges, rows, init, alpha, logc, cinv):
+    """Refill alpha[b, t], logc[b, t] for start < t <= upto (t >= 0 when start < 0) under the
+    chain of successor rows ``rows`` (S, K), and ``cinv = exp(-logc)`` there. False if the
+    trajectory is impossible."""
     W = sup.shape[2]
     if start < 0:
         total = 0.0
@@ -101,47 +137,35 @@ def forward(b, start, sup, ev, lengths, idx, rows, init, alpha, logc, scratch):
             return False
         for w in range(W):
             alpha[b, 0, w] /= total
-        logc[b, 0] = math.log(total)
+        logc[b, 0], cinv[b, 0] = math.log(total), 1.0 / total
         start = 0
-    for u in range(start, lengths[b] - 1):
-        lc = _step(alpha[b, u], alpha[b, u + 1], b, u, sup, ev, idx, rows, scratch)
-        if lc == -math.inf:
+    for u in range(start, upto):
+        c = _step(alpha, b, b, u, sup, ev, eptr, edges, rows)
+        if c <= 0.0:
             return False
-        logc[b, u + 1] = lc
+        logc[b, u + 1], cinv[b, u + 1] = math.log(c), 1.0 / c  # inf if c < 1e-308: unread
     return True
 
 
 @_jit
-def backward(b, stop, sup, ev, lengths, idx, rows, beta, scratch):
-    """Refill beta[b, t] for t <= stop (from beta[b, stop + 1]; all t when stop >= L - 1)."""
-    W, K = sup.shape[2], idx.shape[1]
+def backward(b, stop, down, sup, ev, lengths, eptr, edges, rows, beta):
+    """Refill beta[b, t] for down <= t <= stop (from beta[b, stop + 1]; from the last step
+    when stop >= L - 1)."""
+    T, W = sup.shape[1], sup.shape[2]
     L = lengths[b]
     if stop >= L - 1:
         for w in range(W):
             beta[b, L - 1, w] = 1.0 if sup[b, L - 1, w] >= 0 else 0.0
         stop = L - 2
-    for u in range(stop, -1, -1):
+    for u in range(stop, down - 1, -1):
         for w in range(W):
-            j = sup[b, u + 1, w]
-            if j < 0:
-                break
-            scratch[j] = ev[b, u + 1, w] * beta[b, u + 1, w]
+            beta[b, u, w] = 0.0
+        for e in range(eptr[b * T + u], eptr[b * T + u + 1]):
+            w, j = edges[e, 0], edges[e, 2]
+            beta[b, u, w] += rows[sup[b, u, w], edges[e, 1]] * ev[b, u + 1, j] * beta[b, u + 1, j]
         total = 0.0
         for w in range(W):
-            i = sup[b, u, w]
-            if i < 0:
-                beta[b, u, w] = 0.0
-                continue
-            acc = 0.0
-            for k in range(K):
-                acc += rows[i, k] * scratch[idx[i, k]]
-            beta[b, u, w] = acc
-            total += acc
-        for w in range(W):
-            j = sup[b, u + 1, w]
-            if j < 0:
-                break
-            scratch[j] = 0.0
+            total += beta[b, u, w]
         if total > 0.0:
             for w in range(W):
                 beta[b, u, w] /= total
@@ -155,91 +179,137 @@ def _dot(x, y):
     return acc
 
 
+#: Candidate actions scored together: a fixed width, so the inner loops vectorise.
+LANES = 4
+
+
 @_inline
-def _scatter_candidates(s, b, u, sup, idx, succ, pol, live, v, cs):
-    """cs[a] += v[a] P_a at step u of trajectory b for every live candidate a, where P_a is
-    the chain with pol[s] = a (rows of other states shared by all candidates)."""
-    W, K, A = sup.shape[2], idx.shape[1], v.shape[0]
-    for w in range(W):
+def _propagate(s, b, u, sup, eptr, edges, rows, q, v, tmp):
+    """tmp[:, l] += v[:, l] P_l (before the evidence) at step u of trajectory b for every lane
+    l, P_l being the current chain (successor rows ``rows``) with the row of s replaced by the
+    lane's candidate (``q[k, l]`` its probability of the k-th successor)."""
+    T = sup.shape[1]
+    for e in range(eptr[b * T + u], eptr[b * T + u + 1]):
+        w, k, j = edges[e, 0], edges[e, 1], edges[e, 2]
         i = sup[b, u, w]
-        if i < 0:
-            break
         if i == s:
-            for a in range(A):
-                if live[a] and v[a, w] != 0.0:
-                    for k in range(K):
-                        cs[a, idx[i, k]] += v[a, w] * succ[a, i, k]
+            for lane in range(LANES):
+                tmp[j, lane] += v[w, lane] * q[k, lane]
         else:
-            pa = pol[i]
-            for k in range(K):
-                j, p = idx[i, k], succ[pa, i, k]
-                for a in range(A):
-                    if live[a]:
-                        cs[a, j] += v[a, w] * p
+            p = rows[i, k]
+            for lane in range(LANES):
+                tmp[j, lane] += v[w, lane] * p
+
+
+@_jit  # not inlined: its loop keeps its registers
+def _window(s, b, lo, hi, sup, ev, eptr, edges, rows, alpha, logc, cinv, q, v, tmp, lacc):
+    """Run the lanes' filters over steps lo..hi of trajectory b from ``alpha[b, lo]``, scaled
+    by the current policy's normalisers: ``v[:, l] exp(lacc[l])`` = alpha'_u prod_u' c'/c
+    (exact rescaling against under- and overflow; a lane that makes the trajectory impossible
+    stays 0)."""
+    W = sup.shape[2]
+    total = np.empty(LANES)
+    for lane in range(LANES):
+        lacc[lane] = 0.0
+        for w in range(W):
+            v[w, lane], tmp[w, lane] = alpha[b, lo, w], 0.0
+    for u in range(lo, hi + 1):
+        _propagate(s, b, u, sup, eptr, edges, rows, q, v, tmp)
+        lc = logc[b, u + 1]
+        tiny = lc <= -700.0  # 1 / c would overflow: normalise explicitly
+        inv = 1.0 if tiny else cinv[b, u + 1]
+        for lane in range(LANES):
+            total[lane] = 0.0
+        for w in range(W):
+            scale = ev[b, u + 1, w] * inv
+            for lane in range(LANES):
+                x = tmp[w, lane] * scale
+                v[w, lane], tmp[w, lane] = x, 0.0
+                total[lane] += x
+        for lane in range(LANES):
+            t = total[lane]
+            if t > 0.0 and (tiny or t < 1e-100 or t > 1e100):
+                for w in range(W):
+                    v[w, lane] /= t
+                lacc[lane] += math.log(t) - (lc if tiny else 0.0)
+
+
+@_inline
+def _score_block(s, lanes, n, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ, rows, alpha,
+                 logc, cinv, beta, q, v, tmp, lacc, out):
+    """Add to out[lanes[l]], l < n, the log likelihood ratios of the candidates in ``lanes``
+    (LANES entries, padded by repeats) over the touch list of s (-inf: impossible)."""
+    W, K = sup.shape[2], q.shape[0]
+    for lane in range(LANES):
+        for k in range(K):
+            q[k, lane] = succ[lanes[lane], s, k]
+    for t in range(t_ptr[s], t_ptr[s + 1]):
+        live = False
+        for lane in range(n):
+            live |= out[lanes[lane]] != -math.inf
+        if not live:
+            return
+        b, lo, hi = t_b[t], t_lo[t], t_hi[t]
+        _window(s, b, lo, hi, sup, ev, eptr, edges, rows, alpha, logc, cinv, q, v, tmp, lacc)
+        ref = math.log(_dot(alpha[b, hi + 1], beta[b, hi + 1]))
+        for lane in range(n):
+            d = 0.0
+            for w in range(W):
+                d += v[w, lane] * beta[b, hi + 1, w]
+            a = lanes[lane]
+            out[a] = out[a] + lacc[lane] + math.log(d) - ref if d > 0.0 else -math.inf
 
 
 @_jit
-def score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, idx, succ, pol, alpha, logc, beta,
-                cs, v, tmp, out):
-    """out[a] = log p(y | pol with pol[s] = a) - log p(y | pol), summed over the trajectories
-    whose posterior can visit s (the windows [t_lo, t_hi] of the touch list of s); all
-    candidates are propagated together (``v``, ``tmp`` (A, W), ``cs`` (A, S) zero scratch)."""
-    W, K = sup.shape[2], idx.shape[1]
-    live = np.empty(A, dtype=np.bool_)
-    acc = np.empty(A)
-    cur = pol[s]
+def score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ, pol, rows, alpha,
+                logc, cinv, beta, v, tmp, out):
+    """out[a] = log p(y | pol with pol[s] = a) - log p(y | pol) (-inf: impossible), summed
+    over the trajectories whose posterior can visit s (the windows [t_lo, t_hi] of the touch
+    list of s); the candidates run LANES at a time (``v``, ``tmp`` (W, LANES) scratch). The
+    current action's entry is 0 and costs nothing."""
+    cand = np.empty(A, dtype=np.int64)
+    lanes = np.empty(LANES, dtype=np.int64)
+    q = np.empty((succ.shape[2], LANES))
+    lacc = np.empty(LANES)
+    m = 0
     for a in range(A):
         out[a] = 0.0
-    for n in range(t_ptr[s], t_ptr[s + 1]):
-        b, lo, hi = t_b[n], t_lo[n], t_hi[n]
-        for a in range(A):
-            live[a] = a != cur and out[a] != -math.inf
-            acc[a] = 0.0
-            if live[a]:
-                v[a, :] = alpha[b, lo]
-        for u in range(lo, hi + 1):
-            _scatter_candidates(s, b, u, sup, idx, succ, pol, live, v, cs)
-            for a in range(A):
-                if not live[a]:
-                    continue
-                total = 0.0
-                for w in range(W):
-                    j = sup[b, u + 1, w]
-                    tmp[a, w] = 0.0 if j < 0 else cs[a, j] * ev[b, u + 1, w]
-                    total += tmp[a, w]
-                if total <= 0.0:
-                    live[a], acc[a] = False, -math.inf
-                    continue
-                for w in range(W):
-                    v[a, w] = tmp[a, w] / total
-                acc[a] += math.log(total) - logc[b, u + 1]
-            for w in range(W):
-                i = sup[b, u, w]
-                if i < 0:
-                    break
-                for k in range(K):
-                    for a in range(A):
-                        cs[a, idx[i, k]] = 0.0
-        ref = math.log(_dot(alpha[b, hi + 1], beta[b, hi + 1]))
-        for a in range(A):
-            if a == cur or out[a] == -math.inf:
-                continue
-            d = _dot(v[a], beta[b, hi + 1]) if acc[a] != -math.inf else 0.0
-            out[a] = out[a] + acc[a] + math.log(d) - ref if d > 0 else -math.inf
+        if a != pol[s]:
+            cand[m] = a
+            m += 1
+    for start in range(0, m, LANES):
+        n = min(LANES, m - start)
+        for lane in range(LANES):
+            lanes[lane] = cand[start + min(lane, n - 1)]
+        _score_block(s, lanes, n, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ, rows,
+                     alpha, logc, cinv, beta, q, v, tmp, lacc, out)
 
 
 @_jit
-def refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, idx, succ, pol, rows, init, alpha,
-            logc, beta, scratch):
+def refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, eptr, edges, succ, pol, rows, init,
+            alpha, logc, cinv, beta):
     """Set ``rows[s]`` to action ``pol[s]``'s and refresh the messages of the trajectories
     touching s; False if one became impossible (the caller made sure it did not)."""
     rows[s] = succ[pol[s], s]
     ok = True
     for n in range(t_ptr[s], t_ptr[s + 1]):
         b, lo, hi = t_b[n], t_lo[n], t_hi[n]
-        ok &= forward(b, lo, sup, ev, lengths, idx, rows, init, alpha, logc, scratch)
-        backward(b, hi, sup, ev, lengths, idx, rows, beta, scratch)
+        ok &= forward(b, lo, lengths[b] - 1, sup, ev, eptr, edges, rows, init, alpha, logc, cinv)
+        backward(b, hi, 0, sup, ev, lengths, eptr, edges, rows, beta)
     return ok
+
+
+@_inline
+def _valid(b, upto, down, sup, ev, lengths, eptr, edges, rows, init, alpha, logc, cinv, beta,
+           fv, bv):
+    """Bring the lazily refreshed messages of trajectory b up to date where needed: alpha and
+    logc for t <= upto (valid for t <= fv[b]), beta for t >= down (valid for t >= bv[b])."""
+    if fv[b] < upto:
+        forward(b, fv[b], upto, sup, ev, eptr, edges, rows, init, alpha, logc, cinv)
+        fv[b] = upto
+    if bv[b] > down:
+        backward(b, bv[b] - 1, down, sup, ev, lengths, eptr, edges, rows, beta)
+        bv[b] = down
 
 
 @_inline
@@ -266,27 +336,39 @@ def _prior_draw(s, lp, unary, nb_ptr, nb_idx, nb_w, pol, p, record, u):
 
 @_jit
 def compiled_sweep(order, u, A, unary, nb_ptr, nb_idx, nb_w, t_ptr, t_b, t_lo, t_hi, sup, ev,
-                   lengths, idx, succ, pol, rows, init, alpha, logc, beta, scratch, record):
+                   lengths, eptr, edges, succ, pol, rows, init, alpha, logc, cinv, beta, record):
     """A collapsed sweep under a prior with unary ``unary`` (S, A) and Potts couplings
     ``nb_w`` (already times beta) on a CSR neighbour list: ``record[n]`` gets the normalised
-    log conditional of update n; ``pol`` is updated in place."""
+    log conditional of update n; ``pol`` is updated in place. An accepted change only marks
+    the messages it invalidates (after step t_lo forward, up to t_hi backward, per touched
+    trajectory); they are recomputed when a later update reads them, all by the end."""
     W = sup.shape[2]
-    v, tmp, cs = np.empty((A, W)), np.empty((A, W)), np.zeros((A, scratch.shape[0]))
+    v, tmp = np.empty((W, LANES)), np.empty((W, LANES))
     lik = np.empty(A)
     p = np.empty(A)
+    fv, bv = lengths - 1, np.zeros_like(lengths)
     for n in range(order.shape[0]):
         s = order[n]
-        score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, idx, succ, pol, alpha, logc, beta,
-                    cs, v, tmp, lik)
+        for t in range(t_ptr[s], t_ptr[s + 1]):
+            _valid(t_b[t], t_hi[t] + 1, t_hi[t] + 1, sup, ev, lengths, eptr, edges, rows, init,
+                   alpha, logc, cinv, beta, fv, bv)
+        score_entry(s, A, t_ptr, t_b, t_lo, t_hi, sup, ev, eptr, edges, succ, pol, rows, alpha,
+                    logc, cinv, beta, v, tmp, lik)
         new = _prior_draw(s, lik, unary, nb_ptr, nb_idx, nb_w, pol, p, record[n], u[n])
-        if new != pol[s]:
+        if new != pol[s]:  # possible: its conditional is positive
             pol[s] = new
-            refresh(s, t_ptr, t_b, t_lo, t_hi, sup, ev, lengths, idx, succ, pol, rows, init,
-                    alpha, logc, beta, scratch)
+            rows[s] = succ[new, s]
+            for t in range(t_ptr[s], t_ptr[s + 1]):
+                fv[t_b[t]] = min(fv[t_b[t]], t_lo[t])
+                bv[t_b[t]] = max(bv[t_b[t]], t_hi[t] + 1)
+    for b in range(lengths.shape[0]):
+        _valid(b, lengths[b] - 1, 0, sup, ev, lengths, eptr, edges, rows, init, alpha, logc,
+               cinv, beta, fv, bv)
 
 
 @_jit
-def ffbs(bs, rows, table, sup, ev, lengths, idx, succ, init, u, paths, counts, q):
+def ffbs(bs, rows, table, sup, ev, lengths, idx, eptr, edges, succ, init, u, paths, counts,
+         q):
     """Forward-filter backward-sample the states and actions of trajectories ``bs`` under the
     (S, A) action table ``table`` (``rows`` (S, K) its successor probabilities). Writes paths
     (B, T) (-1 past the length), adds action counts to ``counts`` (S, A) (not the last action,
@@ -296,8 +378,8 @@ def ffbs(bs, rows, table, sup, ev, lengths, idx, succ, init, u, paths, counts, q
     B, T, W = sup.shape
     S, A = table.shape
     K = idx.shape[1]
-    alpha = np.empty((T, W))
-    scratch = np.zeros(S)
+    msg = np.empty((1, T, W))  # the filter, as one row for _step
+    alpha = msg[0]
     wts = np.empty(max(W, A))
     total_ll = 0.0
     for b in bs:
@@ -312,10 +394,10 @@ def ffbs(bs, rows, table, sup, ev, lengths, idx, succ, init, u, paths, counts, q
         alpha[0] /= total
         total_ll += math.log(total)
         for t in range(L - 1):
-            lc = _step(alpha[t], alpha[t + 1], b, t, sup, ev, idx, rows, scratch)
-            if lc == -math.inf:
+            c = _step(msg, 0, b, t, sup, ev, eptr, edges, rows)
+            if c <= 0.0:
                 return -math.inf
-            total_ll += lc
+            total_ll += math.log(c)
         paths[b, :] = -1
         slot = _draw(alpha[L - 1], W, u[b, L - 1, 0])
         nxt = sup[b, L - 1, slot]

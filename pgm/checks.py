@@ -13,8 +13,20 @@ from torch import Tensor
 
 from .errors import ModelError
 
-__all__ = ["ROW_SUM_TOL", "as_float64", "as_int64", "integer", "log_potentials",
-           "probability_table", "real_number"]
+__all__ = ["ROW_SUM_TOL", "TIE_RTOL", "as_float64", "as_int64", "beats", "integer",
+           "log_potentials", "probability_table", "real_number"]
+
+#: The one tie tolerance of every score comparison (EM, the priors' M-steps, the MRF solvers):
+#: ``new`` beats ``old`` only by more than ``TIE_RTOL * (1 + |old|)``, so round-off cannot pick
+#: a winner.
+TIE_RTOL = 1e-9
+
+
+def beats(new, old, rtol: float = TIE_RTOL):
+    """``new > old`` beyond the tie tolerance, for floats or NumPy arrays (an ``old`` of
+    ``-inf`` is beaten by any larger ``new``)."""
+    slack = rtol * (1 + np.abs(old))
+    return (new > old + np.where(np.isfinite(slack), slack, 0.0)) & (new > old)
 
 #: Distributions must sum to one within this absolute tolerance.
 ROW_SUM_TOL = 1e-8

@@ -10,8 +10,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from models.priors.base import TIE_RTOL, ties
+from models.priors.base import ties
 from models.protocol import PolicyModel, Statistics
+from pgm.checks import beats
 from pgm.errors import ModelError
 
 from .result import EMResult
@@ -124,7 +125,7 @@ def _prior_name(prior) -> str:
 
 
 def _worse(new: float, old: float) -> bool:
-    return new < old - TIE_RTOL * (1 + abs(old))
+    return bool(beats(old, new))
 
 
 def checked_m_step(prior, q: Tensor, policy: Tensor | None, state, n_actions: int):

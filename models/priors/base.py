@@ -7,6 +7,7 @@ from abc import ABC, abstractmethod
 import torch
 from torch import Tensor
 
+from pgm.checks import TIE_RTOL
 from pgm.errors import ModelError
 
 __all__ = ["MAX_LOG_PROB", "TIE_RTOL", "Prior", "argmax_keep", "check_log_prob_bound", "ties"]
@@ -25,8 +26,6 @@ def check_log_prob_bound(bound: float, what: str, fix: str) -> None:
                          f"overflows float64; {fix}")
 
 
-#: The one tie tolerance: scores within ``TIE_RTOL * (1 + |best|)`` of the best count as tied.
-TIE_RTOL = 1e-9
 
 
 def ties(scores: Tensor, rtol: float = TIE_RTOL) -> Tensor:

@@ -34,7 +34,8 @@ only ever raise ``F``.
 
 from __future__ import annotations
 
-from .problem import METHODS, TIE_RTOL, _Problem  # noqa: F401  (_Problem: the tests)
+from ..checks import TIE_RTOL  # noqa: F401  (the tie rule of the solvers, re-exported)
+from .problem import METHODS, _Problem  # noqa: F401  (_Problem: the tests)
 from .solvers import (
            _expansion_move,  # noqa: F401  (the tests)
            alpha_expansion,

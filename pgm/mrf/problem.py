@@ -10,11 +10,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..checks import as_float64
+from ..checks import as_float64, beats
 from ..errors import ModelError
-
-#: Relative tolerance below which a change of score counts as a tie (the current label is kept).
-TIE_RTOL = 1e-12
 
 #: Finite s-t capacities are scaled so that their total is at most this many integer units
 #: (scipy's max-flow works in int32), and a forbidden assignment costs ``_INF_CAP > total``.
@@ -202,7 +199,7 @@ def _positive_int(x: Any, what: str) -> int:
 
 def _improves(new: float, old: float) -> bool:
     """``new > old`` by more than the tie tolerance (``-inf`` old: any finite new improves)."""
-    return new > old + TIE_RTOL * max(1.0, abs(new))
+    return bool(beats(new, old))
 
 
 def _out(labels: np.ndarray) -> Tensor:

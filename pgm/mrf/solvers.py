@@ -7,12 +7,12 @@ from scipy.sparse import csr_array
 from scipy.sparse.csgraph import breadth_first_order, maximum_flow
 from torch import Tensor
 
+from ..checks import beats
 from ..errors import ModelError
 from .problem import (
     _CAP_TOTAL,
     _INF_CAP,
     METHODS,
-    TIE_RTOL,
     _improves,
     _out,
     _positive_int,
@@ -48,7 +48,7 @@ def _icm(p: _Problem, labels: np.ndarray, max_sweeps: int) -> np.ndarray:
             best = scores.argmax(axis=1)
             best_score = scores[rows, best]
             cur_score = scores[rows, labels[states]]
-            change = best_score > cur_score + TIE_RTOL * np.maximum(1.0, np.abs(best_score))
+            change = beats(best_score, cur_score)
             if change.any():
                 labels[states[change]] = best[change]
                 changed = True

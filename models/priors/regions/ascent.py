@@ -8,8 +8,9 @@ import numpy as np
 import torch
 
 import pgm.mrf as mrf
+from pgm.checks import TIE_RTOL
 
-from .helpers import _MAX_INFEASIBLE_ROUNDS, _MAX_ROUNDS, TIE_RTOL, argmax_keep_np
+from .helpers import _MAX_INFEASIBLE_ROUNDS, _MAX_ROUNDS, argmax_keep_np
 
 __all__ = ["RegionAscent"]
 

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from ..base import TIE_RTOL, argmax_keep
+from pgm import checks
+
+from ..base import argmax_keep
 
 __all__ = ["MAX_ENUMERATION", "RegionState", "argmax_keep_np", "beats", "count_partitions",
            "majority", "partitions"]
@@ -54,10 +55,8 @@ def argmax_keep_np(scores: np.ndarray, current: np.ndarray | None) -> np.ndarray
 
 
 def beats(new: float, old: float) -> bool:
-    """``new > old`` beyond the tie tolerance (any finite ``new`` beats ``old = -inf``)."""
-    if old == -math.inf:
-        return new > old
-    return new > old + TIE_RTOL * (1 + abs(old))
+    """``new > old`` beyond the tie tolerance (:func:`pgm.checks.beats`)."""
+    return bool(checks.beats(new, old))
 
 
 def majority(pi: np.ndarray, z: np.ndarray, c: np.ndarray, A: int) -> np.ndarray:

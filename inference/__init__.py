@@ -3,6 +3,7 @@ hyperparameter selection, metrics, and one path to save and load every result.""
 
 from .brute_force import BruteForceResult, brute_force
 from .em import EMResult, em, expected_counts
+from .evidence import Evidence, log_evidence
 from .metrics import evidence_classes, policy_accuracy
 from .results import FitRecord, Loaded, load, load_fit, save, save_fit
 from .samplers import PosteriorSamples, adjusted_rand_index, sample_posterior
@@ -16,8 +17,8 @@ from .selection import (
 )
 from .vb import VBResult, vb
 
-__all__ = ["BruteForceResult", "EMResult", "FitRecord", "Loaded", "PosteriorSamples",
+__all__ = ["BruteForceResult", "EMResult", "Evidence", "FitRecord", "Loaded", "PosteriorSamples",
            "SelectionResult", "VBResult", "adjusted_rand_index", "brute_force",
            "cross_validate", "em", "evidence_classes", "expected_counts", "fit_with_selection",
-           "held_out_log_likelihood", "load", "load_fit", "policy_accuracy", "sample_posterior",
-           "save", "save_fit", "score_trajectories", "trajectory_folds", "vb"]
+           "held_out_log_likelihood", "load", "load_fit", "log_evidence", "policy_accuracy",
+           "sample_posterior", "save", "save_fit", "score_trajectories", "trajectory_folds", "vb"]

@@ -72,7 +72,9 @@ class Categorical(Factorised):
         probs = as_float64(probs, "Categorical prior probs")
         axes = ("action",) if probs.dim() == 1 else ("state", "action")
         probs = probability_table(probs, "Categorical prior probs", axes)
-        self.probs = probs
+        # rows checked to sum to one within a tolerance (float32 input passes); renormalised so
+        # that log p(pi) is normalised to round-off (DESIGN convention 8)
+        self.probs = probs / probs.sum(-1, keepdim=True)
 
     def describe(self) -> dict:
         return {"kind": "categorical", "probs": self.probs.tolist()}

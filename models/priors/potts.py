@@ -12,6 +12,7 @@ from ..registry import register
 from .base import Prior
 from .factorised import _field
 from .graph import coord_graph, potts_graph
+from .normalisers import LogNormaliser, potts_log_normaliser
 
 __all__ = ["Potts"]
 
@@ -21,9 +22,13 @@ class Potts(Prior):
     """Smooth policies: ``p(pi) ∝ exp(beta * sum_{(i, j) in E} w_ij [pi_i == pi_j])``.
 
     Neighbouring states (an edge list, e.g. ``env.neighbors``, or a graph from coordinates via
-    :meth:`from_coords`) tend to share their action. ``log_prob`` omits the normaliser
-    ``log Z(beta)`` (a constant for MAP; :func:`inference.brute_force` normalises by
-    enumeration). The M-step maximises the energy ``sum_s Q[s, pi_s] + log p(pi)`` with
+    :meth:`from_coords`) tend to share their action. ``log_prob`` is normalised (DESIGN
+    convention 8): it subtracts ``log Z(beta)`` (:meth:`log_normaliser`), exact per connected
+    component of the graph (enumeration or variable elimination within
+    :data:`~models.priors.normalisers.EXACT_BUDGET` table entries), otherwise estimated by
+    AIS on the prior alone (deterministic seed, cached per ``(S, A)``;
+    :meth:`normaliser_estimated` says which); a constant for MAP. The M-step maximises the
+    energy ``sum_s Q[s, pi_s] + log p(pi)`` with
     :func:`pgm.mrf.solve`: ``"expansion"`` (default: alpha-expansion, started from ICM, so never
     worse than it), ``"bp"`` (loopy max-product) or ``"icm"``.
 
@@ -41,6 +46,7 @@ class Potts(Prior):
             raise ModelError(f"unknown Potts solver {solver!r}; choose one of {mrf.METHODS}")
         self.edges, self.weights = torch.as_tensor(edges), torch.as_tensor(weights)
         self.beta, self.solver = beta, solver
+        self._log_z: dict[tuple[int, int], LogNormaliser] = {}
 
     def describe(self) -> dict:
         return {"kind": "potts", "beta": self.beta, "edges": self.edges.tolist(),
@@ -66,7 +72,25 @@ class Potts(Prior):
             raise ModelError(f"the Potts graph refers to state {int(self.edges.max())} but the "
                              f"model has {policies.shape[-1]} states")
         same = policies[:, self.edges[:, 0]] == policies[:, self.edges[:, 1]]  # (N, E)
-        return self.beta * (same.double() * self.weights).sum(-1)
+        log_z = self.normaliser(policies.shape[-1], n_actions).value
+        return self.beta * (same.double() * self.weights).sum(-1) - log_z
+
+    def normaliser(self, n_states: int, n_actions: int) -> LogNormaliser:
+        """``log Z(beta)`` over the ``A^S`` policies, with its standard error and whether it
+        was estimated (cached per ``(S, A)``)."""
+        key = (int(n_states), int(n_actions))
+        if key not in self._log_z:
+            self._log_z[key] = potts_log_normaliser(self.edges.numpy(), self.weights.numpy(),
+                                                    self.beta, *key)
+        return self._log_z[key]
+
+    def log_normaliser(self, n_states: int, n_actions: int) -> float:
+        """``log Z(beta) = log sum_pi exp(beta * sum_e w_e [pi_i == pi_j])``."""
+        return self.normaliser(n_states, n_actions).value
+
+    def normaliser_estimated(self, n_states: int, n_actions: int) -> bool:
+        """Whether ``log Z`` for ``(S, A)`` is an AIS estimate (else exact)."""
+        return self.normaliser(n_states, n_actions).estimated
 
     def log_prob(self, policy: Tensor, n_actions: int) -> float:
         return float(self.log_prob_many(torch.as_tensor(policy)[None], n_actions)[0])

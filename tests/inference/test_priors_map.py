@@ -109,8 +109,8 @@ def test_potts_beta_zero_equals_uniform():
     b = inference.em(model, demos, Potts(env.neighbors, 0.0), n_restarts=3, seed=1)
     assert torch.equal(a.policy, b.policy)
     assert a.log_likelihood == pytest.approx(b.log_likelihood, rel=1e-12)
-    # the log priors differ by a constant only (-S log A against 0)
-    assert a.log_posterior - b.log_posterior == pytest.approx(-6 * math.log(4), rel=1e-12)
+    # both priors are normalised (DESIGN convention 8): Potts(0) is Uniform, -S log A each
+    assert a.log_posterior == pytest.approx(b.log_posterior, rel=1e-12)
 
 
 @pytest.mark.parametrize("seed", range(8))

@@ -107,6 +107,9 @@ class RegionsCRP(Regions):
                 f"max_regions={self.max_regions}, edges={len(self._edges)}, "
                 f"solver={self.solver!r})")
 
+    #: The CRP weighs partitions themselves (RegionMarginal).
+    labelled_partitions = False
+
     def _n_labels(self, S: int) -> int:
         return S if self.max_regions is None else self.max_regions
 

@@ -18,13 +18,14 @@ from ..factorised import _field
 from ..graph import coord_graph, potts_graph
 from .ascent import RegionAscent
 from .helpers import RegionState, argmax_keep_np
+from .marginal import RegionMarginal
 from .profile import RegionProfile
 
 __all__ = ["Regions"]
 
 
 @register("prior", "regions")
-class Regions(RegionProfile, RegionAscent, Prior):
+class Regions(RegionMarginal, RegionProfile, RegionAscent, Prior):
     """Clustered policies: K regions, each with one action, spatially coupled by a Potts term.
 
     Generative story::
@@ -71,7 +72,9 @@ class Regions(RegionProfile, RegionAscent, Prior):
     block-coordinate ascent (steps 1-2 with ``pi`` fixed) from two starts: connected
     components of equal action merged down to K regions, and one region per frequent action.
     ``log_prob(pi) = log p(pi, start(pi)) = max_{z, c} log p(pi, z, c)`` (exact on small
-    problems, a lower bound otherwise), unnormalised. :func:`inference.brute_force` scores
+    problems, a lower bound otherwise), unnormalised; the normalised generative density
+    ``log sum_{z, c} p(pi, z, c)`` is :meth:`log_marginal_many` (:mod:`.marginal`), which
+    :func:`inference.log_evidence` integrates against. :func:`inference.brute_force` scores
     policies with it, so on small problems MAP-EM (which maximises over ``(pi, z, c)``
     jointly) and brute force optimise the same objective ``max_pi log p(y | pi) + log_prob(pi)``.
 

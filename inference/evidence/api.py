@@ -23,6 +23,7 @@ error to ``stderr``.
 from __future__ import annotations
 
 import importlib
+import inspect
 import math
 import secrets
 import time
@@ -41,7 +42,8 @@ from .result import Evidence
 __all__ = ["METHODS", "log_evidence"]
 
 #: The methods of each prior family ("auto" aside).
-METHODS = {"deterministic": ("exact",), "dirichlet": ("exact",)}
+METHODS = {"deterministic": ("exact", "chib", "ais", "importance"),
+           "dirichlet": ("exact", "chib", "ais", "importance", "elbo")}
 #: Slack (nats) added to three combined standard errors before "auto" warns of disagreement.
 AGREEMENT_NATS = 0.1
 
@@ -78,24 +80,38 @@ def _exact_affordable(model, fam, options) -> bool:
     return False  # the count programme's size is only known by running it: tried in _run
 
 
-def _run(model, demos, prior, fam, method, seed, options):
+def _accepted(fn, options: dict, strict: bool, method: str) -> dict:
+    """The options ``fn`` takes; with ``strict``, ModelError naming any it does not."""
+    names = [p.name for p in inspect.signature(fn).parameters.values()
+             if p.kind is inspect.Parameter.KEYWORD_ONLY]
+    unknown = sorted(set(options) - set(names))
+    if strict and unknown:
+        raise ModelError(f"log_evidence method {method!r} takes the options {names}, not "
+                         f"{unknown}")
+    return {k: v for k, v in options.items() if k in names}
+
+
+def _run(model, demos, prior, fam, method, seed, options, strict=True):
     if method == "exact":
         if fam == "deterministic":
-            return (*exact.enumerate_exact(model, demos, prior, **options), 0.0)
+            fn = exact.enumerate_exact
+            return (*fn(model, demos, prior, **_accepted(fn, options, strict, method)), 0.0)
         alpha = prior.concentration(model.n_states, model.n_actions)
-        return (*exact.dirichlet_exact(model, demos, alpha, **options), 0.0)
-    return _estimator(fam, method)(model, demos, prior, seed, **options)
+        fn = exact.dirichlet_exact
+        return (*fn(model, demos, alpha, **_accepted(fn, options, strict, method)), 0.0)
+    fn = _estimator(fam, method)
+    return fn(model, demos, prior, seed, **_accepted(fn, options, strict, method))
 
 
 def _auto(model, demos, prior, fam, seed, options):
     if _exact_affordable(model, fam, options) or fam == "dirichlet":
         try:
-            return "exact", _run(model, demos, prior, fam, "exact", seed, options)
+            return "exact", _run(model, demos, prior, fam, "exact", seed, options, False)
         except ModelError:
             if fam == "deterministic":
                 raise
-    a = _run(model, demos, prior, fam, "chib", seed, options)
-    b = _run(model, demos, prior, fam, "ais", seed, options)
+    a = _run(model, demos, prior, fam, "chib", seed, options, False)
+    b = _run(model, demos, prior, fam, "ais", seed, options, False)
     se = math.hypot(a[2], b[2])
     gap = abs(a[0] - b[0])
     if not gap <= 3 * se + AGREEMENT_NATS:

@@ -38,7 +38,7 @@ def n_tables(model) -> int:
     return model.n_actions ** math.prod(model.policy_shape)
 
 
-def enumerate_exact(model, demos, prior, max_policies: int = MAX_POLICIES,
+def enumerate_exact(model, demos, prior, *, max_policies: int = MAX_POLICIES,
                     batch: int = _CHUNK) -> tuple[float, dict]:
     """(log evidence, diagnostics) by enumerating every deterministic table."""
     shape, A = model.policy_shape, model.n_actions
@@ -88,7 +88,7 @@ def _merge(keys: np.ndarray, weights: np.ndarray):
     return uniq, out
 
 
-def dirichlet_exact(model, demos, alpha: torch.Tensor,
+def dirichlet_exact(model, demos, alpha: torch.Tensor, *,
                     max_tables: int = MAX_COUNT_TABLES) -> tuple[float, dict]:
     """(log evidence, diagnostics) under ``Dirichlet(alpha)`` by the count programme."""
     T, init, ev, lengths = _chain_parts(model, demos)

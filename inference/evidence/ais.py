@@ -7,7 +7,8 @@ bites), with ``q0 exp(g) = p(pi) p(y | pi)``; each particle's log weight gathers
 ``log p(y) ~ log mean_p exp(log w_p)`` (standard error by the delta method, ESS of the
 weights in the diagnostics).
 
-* Deterministic tables (``n_moves`` updates per temperature, default one per entry): ``q0`` is the prior itself where it can be sampled exactly
+* Deterministic tables (``n_moves`` updates per temperature, default one per entry): ``q0``
+  is the prior itself where it can be sampled exactly
   (factorised, Boltzmann/goal, each policy of a (K, S) table under one), so ``g`` is the
   log-likelihood; otherwise the uniform table with ``g = log p(pi) + log p(y | pi) + size log
   A``. Moves: random-scan Gibbs updates, each particle redrawing

@@ -206,3 +206,17 @@ def test_evidence_describe_round_trips_json(problem):
     d = json.loads(json.dumps(ev.describe()))
     assert d["log_evidence"] == ev.log_evidence and d["method"] == "exact"
     assert "exact" in str(ev)
+
+
+def test_an_estimated_potts_normaliser_is_reported(problem, monkeypatch):
+    """Where log Z is only estimated (AIS beyond the exact budget), the evidence says so and
+    carries the normaliser's standard error."""
+    from models.priors import normalisers
+    env, model, demos = problem
+    exact = inference.log_evidence(model, demos, Potts(env.neighbors, 0.8), method="exact")
+    monkeypatch.setattr(normalisers, "EXACT_BUDGET", 8)
+    est = inference.log_evidence(model, demos, Potts(env.neighbors, 0.8), method="exact")
+    assert est.normaliser_estimated and not exact.normaliser_estimated
+    assert est.stderr == pytest.approx(est.diagnostics["normaliser_stderr"]) and est.stderr > 0
+    assert abs(est.log_evidence - exact.log_evidence) < 3 * est.stderr + 0.02
+    assert "normaliser estimated" in str(est)

@@ -163,3 +163,14 @@ def test_potts_beta_zero_has_the_uniform_evidence(grid):
     a = inference.log_evidence(model, demos, Uniform(), method="exact").log_evidence
     b = inference.log_evidence(model, demos, Potts(env.neighbors, 0.0), method="exact")
     assert b.log_evidence == pytest.approx(a, abs=1e-12)
+
+
+@pytest.mark.parametrize("method", ["chib", "importance"])
+def test_estimators_on_a_mixture_of_two_policies(method):
+    """(K, S) tables of a MixturePolicy go through the model's batched score (the generic
+    sampler path), each policy under the prior."""
+    env = models.GridWorld(1, 3, slip=0.1)
+    model = models.MixturePolicy(env, models.NeighborNoise(env, 0.8), 2)
+    demos = model.simulate(torch.tensor([[1, 1, 0], [0, 0, 0]]), 2, 3, seed=0)
+    exact = inference.log_evidence(model, demos, method="exact").log_evidence
+    _close(inference.log_evidence(model, demos, method=method, seed=0, n_sweeps=100), exact)

@@ -165,6 +165,7 @@ def test_potts_beta_zero_has_the_uniform_evidence(grid):
     assert b.log_evidence == pytest.approx(a, abs=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["chib", "importance"])
 def test_estimators_on_a_mixture_of_two_policies(method):
     """(K, S) tables of a MixturePolicy go through the model's batched score (the generic

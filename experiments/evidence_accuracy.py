@@ -7,6 +7,7 @@ against ``method="exact"`` (mean and largest |error|, mean standard error, large
 
     python -m experiments.evidence_accuracy            # 2x3 and 3x3, 3 seeds
     python -m experiments.evidence_accuracy --quick    # 2x3 only, 2 seeds
+    python -m experiments.evidence_accuracy --grids 3x3 --priors uniform,potts --no-dirichlet
 """
 
 from __future__ import annotations
@@ -65,16 +66,26 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--seeds", type=int, default=None)
+    parser.add_argument("--grids", default=None, help="comma list of 2x3, 3x3")
+    parser.add_argument("--priors", default=None, help="comma list of uniform, potts, goal, "
+                        "regions")
+    parser.add_argument("--no-dirichlet", action="store_true")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)  # small batched tables: one thread is fastest on shared cores
     seeds = range(args.seeds or (2 if args.quick else 3))
     grids = [("2x3", (2, 3, 3, 6))] + ([] if args.quick else [("3x3", (3, 3, 4, 8))])
+    if args.grids:
+        grids = [g for g in [("2x3", (2, 3, 3, 6)), ("3x3", (3, 3, 4, 8))]
+                 if g[0] in args.grids.split(",")]
+    wanted = args.priors.split(",") if args.priors else None
     print("| grid | prior | estimator | exact | mean error | max abs error | mean stderr | "
           "max abs error / stderr | seconds |")
     print("|---|---|---|---|---|---|---|---|---|")
     for label, spec in grids:
         env, model, demos = grid_problem(*spec)
         for name, prior in priors(env).items():
+            if wanted and name.split("(")[0] not in wanted:
+                continue
             t0 = time.perf_counter()
             exact = inference.log_evidence(model, demos, prior, method="exact")
             print(f"| {label} | {name} | exact | {exact.log_evidence:.4f} | 0 | 0 | 0 | - | "
@@ -83,6 +94,8 @@ def main(argv=None) -> None:
                 runs = [inference.log_evidence(model, demos, prior, method=method, seed=s)
                         for s in seeds]
                 print(row(label, name, method, exact.log_evidence, runs), flush=True)
+    if args.no_dirichlet:
+        return
     model, demos = dirichlet_problem()
     prior = Dirichlet(torch.tensor([[1.5, 0.7], [2.0, 2.0], [1.0, 3.0]], dtype=torch.float64))
     exact = inference.log_evidence(model, demos, prior, method="exact").log_evidence

@@ -111,7 +111,8 @@ def _auto(model, demos, prior, fam, seed, options):
             if fam == "deterministic":
                 raise
     a = _run(model, demos, prior, fam, "chib", seed, options, False)
-    b = _run(model, demos, prior, fam, "ais", seed, options, False)
+    other = (seed ^ 0x5DEECE66D) & (2**63 - 1)  # ais draws from streams apart from chib's
+    b = _run(model, demos, prior, fam, "ais", other, options, False)
     se = math.hypot(a[2], b[2])
     gap = abs(a[0] - b[0])
     if not gap <= 3 * se + AGREEMENT_NATS:

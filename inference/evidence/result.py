@@ -7,6 +7,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..results.codec import Reader, plain
+from ..results.kinds import register_result
+
 __all__ = ["Evidence", "batch_means_log", "log_mean_exp"]
 
 
@@ -23,6 +26,9 @@ class Evidence:
         normaliser_estimated: whether a prior normaliser inside it was only estimated (Potts'
             log Z by AIS on large graphs); its standard error is in ``stderr`` as well.
         seconds: wall time.
+
+    Saved and loaded by :func:`inference.save` / :func:`inference.load` (result kind
+    ``"evidence"``).
     """
 
     log_evidence: float
@@ -83,3 +89,23 @@ def batch_means_log(values, n_batches: int = 10) -> tuple[float, float]:
     batches = v[:, :nb * size].reshape(C, nb, size).mean(-1).reshape(-1)
     se = float(batches.std(ddof=1) / math.sqrt(len(batches))) if len(batches) > 1 else 0.0
     return math.log(m), se / m
+
+
+def _encode(result: Evidence, prior) -> dict:
+    return {"log_evidence": plain(result.log_evidence, "result.log_evidence"),
+            "stderr": plain(result.stderr, "result.stderr"), "method": result.method,
+            "diagnostics": plain(result.diagnostics, "result.diagnostics"),
+            "normaliser_estimated": bool(result.normaliser_estimated),
+            "seconds": float(result.seconds)}
+
+
+def _decode(r: Reader, prior, model) -> Evidence:
+    method = r.get("method")
+    if not isinstance(method, str):
+        raise r.fail("method", "must be a string")
+    diagnostics = r.mapping("diagnostics", {}) or {}
+    return Evidence(r.log_prob("log_evidence"), r.number("stderr", 0.0), method, diagnostics,
+                    r.boolean("normaliser_estimated", False), r.number("seconds", 0.0, 0.0))
+
+
+register_result("evidence", Evidence, _encode, _decode)

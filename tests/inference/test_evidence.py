@@ -220,3 +220,12 @@ def test_an_estimated_potts_normaliser_is_reported(problem, monkeypatch):
     assert est.stderr == pytest.approx(est.diagnostics["normaliser_stderr"]) and est.stderr > 0
     assert abs(est.log_evidence - exact.log_evidence) < 3 * est.stderr + 0.02
     assert "normaliser estimated" in str(est)
+
+
+def test_evidence_saves_and_loads(problem, tmp_path):
+    _, model, demos = problem
+    ev = inference.log_evidence(model, demos, method="importance", seed=2, n_sweeps=40)
+    path = inference.save(tmp_path / "ev.json", ev, model)
+    back = inference.load(path).result
+    assert back.log_evidence == ev.log_evidence and back.stderr == ev.stderr
+    assert back.method == "importance" and back.diagnostics["seed"] == 2

@@ -129,9 +129,10 @@ def _backward(emis, scale, alpha, lengths, kind, mat, index, values, gamma, w):
 
 
 def usable(*tensors: Tensor) -> bool:
-    """Whether the compiled loops apply: CPU float32/float64 tensors."""
+    """Whether the compiled loops apply: CPU float32/float64 tensors that do not require grad
+    (those go through torch's loops, which autograd can follow)."""
     return all(t.device.type == "cpu" and t.dtype in (torch.float32, torch.float64)
-               for t in tensors)
+               and not t.requires_grad for t in tensors)
 
 
 def _operands(trans, dtype: torch.dtype, forward: bool):
@@ -245,8 +246,10 @@ def _evidence_forward(init, symbols, L, off, alpha, scale, ev_index, ev_values, 
                       index, values, tiny, tmp):
     """One trajectory's scaled forward pass on its slots (see ``_evidence_pass``): fills alpha
     (normalised per step) and scale; returns (False, sum of log c so far) as soon as some
-    c_t < tiny, else (True, sum_t log c_t). ``tmp`` (S,) is zero on entry and on return."""
+    c_t < tiny, else (True, sum_t log c_t), summed with Kahan's compensation (a plain sum
+    drifts by ~1e-9 nats over 10^4 steps). ``tmp`` (S,) is zero on entry and on return."""
     total = 0.0
+    lost = 0.0  # the compensation: what the rounding of ``total`` dropped
     for t in range(L):
         y = symbols[t]
         width = off[t + 1] - off[t]
@@ -269,7 +272,10 @@ def _evidence_forward(init, symbols, L, off, alpha, scale, ev_index, ev_values, 
         scale[t] = c
         if not c >= tiny:
             return False, total
-        total += np.log(c)
+        term = np.log(c) - lost
+        new = total + term
+        lost = (new - total) - term
+        total = new
         inv = 1.0 / c
         for k in range(width):
             alpha[off[t] + k] *= inv

@@ -13,7 +13,10 @@ from .errors import ModelError
 from .logspace import log_forward
 from .potentials import Chain, prepare, unsafe
 
-__all__ = ["sample_paths", "viterbi"]
+__all__ = ["MAX_SAMPLED_ENTRIES", "sample_paths", "viterbi"]
+
+#: sample_paths refuses to hold more than this many path entries (num_samples x B x T; 2 GiB).
+MAX_SAMPLED_ENTRIES = 2**28
 
 
 def viterbi(log_init, log_trans, log_obs, lengths=None, *,
@@ -34,7 +37,7 @@ def viterbi(log_init, log_trans, log_obs, lengths=None, *,
     all_valid = mask.all(0).tolist()
     identity = torch.arange(S, device=mask.device).expand(B, S)
     back = torch.empty(B, T, S, dtype=torch.long, device=mask.device)
-    delta = chain.log_init + chain.log_obs[:, 0]
+    delta = (chain.log_init + chain.log_obs[:, 0]).double()  # scores accumulate in float64
     for t in range(1, T):
         best, arg = chain.log_trans.max_left(delta, t - 1)
         new = best + chain.log_obs[:, t]
@@ -85,8 +88,13 @@ def sample_paths(log_init, log_trans, log_obs, lengths=None, *, num_samples: int
         raise ModelError(f"generator must be a torch.Generator or None, got "
                          f"{type(generator).__name__}; e.g. torch.Generator().manual_seed(0)")
     chain = prepare(log_init, log_trans, log_obs, lengths)
-    log_alpha = filtered_log(chain, backends.resolve(backend, chain.trans, chain.emis))
     B, T, S = chain.shape
+    if num_samples * B * T > MAX_SAMPLED_ENTRIES:
+        raise ModelError(f"num_samples = {num_samples} paths of {B} x {T} steps would hold "
+                         f"{num_samples * B * T:.3g} int64 entries (limit "
+                         f"{MAX_SAMPLED_ENTRIES:.3g}, {MAX_SAMPLED_ENTRIES * 8 / 2**30:.0f} GiB); "
+                         f"draw them in batches")
+    log_alpha = filtered_log(chain, backends.resolve(backend, chain.trans, chain.emis))
     paths = torch.full((num_samples, B, T), -1, dtype=torch.long, device=log_alpha.device)
     state = paths[:, :, 0]
     for t in range(T - 1, -1, -1):

@@ -2,6 +2,7 @@
 hyperparameter selection, metrics, and one path to save and load every result."""
 
 from .brute_force import BruteForceResult, brute_force
+from .comparison import Comparison, compare, goal_posterior
 from .em import EMResult, em, expected_counts
 from .metrics import evidence_classes, policy_accuracy
 from .results import FitRecord, Loaded, load, load_fit, save, save_fit
@@ -16,8 +17,9 @@ from .selection import (
 )
 from .vb import VBResult, vb
 
-__all__ = ["BruteForceResult", "EMResult", "FitRecord", "Loaded", "PosteriorSamples",
-           "SelectionResult", "VBResult", "adjusted_rand_index", "brute_force",
-           "cross_validate", "em", "evidence_classes", "expected_counts", "fit_with_selection",
-           "held_out_log_likelihood", "load", "load_fit", "policy_accuracy", "sample_posterior",
-           "save", "save_fit", "score_trajectories", "trajectory_folds", "vb"]
+__all__ = ["BruteForceResult", "Comparison", "EMResult", "FitRecord", "Loaded",
+           "PosteriorSamples", "SelectionResult", "VBResult", "adjusted_rand_index",
+           "brute_force", "compare", "cross_validate", "em", "evidence_classes",
+           "expected_counts", "fit_with_selection", "goal_posterior", "held_out_log_likelihood",
+           "load", "load_fit", "policy_accuracy", "sample_posterior", "save", "save_fit",
+           "score_trajectories", "trajectory_folds", "vb"]

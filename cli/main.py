@@ -28,6 +28,7 @@ from pgm.errors import ModelError
 
 from .args import UsageError, bounded_int, cpu_count, join_negative_values
 from .common import PROG
+from .compare import add_compare_parser
 from .demo import add_demo_parser, add_render_parser, demo_layout
 from .fit import add_fit_parser
 from .simulate import add_simulate_parser
@@ -85,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_demo_parser(sub, common)
     add_simulate_parser(sub, common)
     add_fit_parser(sub, common)
+    add_compare_parser(sub, common)
     add_render_parser(sub, common)
     return parser
 

@@ -37,7 +37,7 @@ from tqdm import tqdm
 from pgm.errors import ModelError
 from pgm.files import atomic_write
 
-__all__ = ["Task", "cache_key", "run_sweep"]
+__all__ = ["Task", "cache_key", "run_sweep", "stream"]
 
 #: What a cache file says it is.
 FORMAT = "policy-recognition sweep task"
@@ -150,6 +150,17 @@ def _check_address(address) -> None:
                          f"'ray://HOST:PORT' or 'HOST:PORT', got {address!r:.80}")
 
 
+def stream(tasks: list[Task], workers: int = 1, address: str | None = None):
+    """Yield ``(index, result, seconds)`` of each task as it finishes (no cache): on a process
+    pool of ``workers`` (one: in this process) or on Ray at ``address``."""
+    _check_address(address)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ModelError(f"workers must be a positive integer, got {workers!r}")
+    if not tasks:
+        return iter(())
+    return _pool(tasks, workers) if address is None else _ray(tasks, address, workers)
+
+
 def run_sweep(tasks: Iterable[Task], cache: str | os.PathLike | None = None, *,
               workers: int | None = None, address: str | None = None,
               progress: bool = True, desc: str = "tasks") -> list:
@@ -193,9 +204,8 @@ def run_sweep(tasks: Iterable[Task], cache: str | os.PathLike | None = None, *,
               flush=True)
     if not todo:
         return results
-    stream = _pool(todo, workers) if address is None else _ray(todo, address, workers)
     with tqdm(total=len(todo), desc=desc, unit="task", disable=not progress) as bar:
-        for j, value, seconds in stream:
+        for j, value, seconds in stream(todo, workers, address):
             if folder is not None:
                 _write(folder / f"{keys[where[j]]}.json", todo[j], value, seconds)
             results[where[j]] = value

@@ -9,7 +9,6 @@ the tasks in flight.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -68,25 +67,25 @@ def append(f, recs: list[dict]) -> None:
 
 
 def run_local(tasks: list[dict], workers: int, on_done: Callable[[list[dict]], None],
-              task_fn: Callable[[dict], list[dict]] = run_task) -> None:
-    """Run ``task_fn`` on each task, ``workers`` processes (spawned, one torch thread each) or
-    in this process for one worker; ``on_done`` receives each task's records as it finishes."""
-    with tqdm(total=len(tasks), desc="fits", unit="task", smoothing=0.05) as bar:
-        if workers > 1 and len(tasks) > 1:
-            with mp.get_context("spawn").Pool(min(workers, len(tasks)),
-                                              initializer=init_worker) as pool:
-                for recs in pool.imap_unordered(task_fn, tasks):
-                    on_done(recs)
-                    bar.update()
-            return
+              task_fn: Callable[[dict], list[dict]] = run_task,
+              address: str | None = None) -> None:
+    """Run ``task_fn`` on each task through :func:`experiments.runner.stream`: ``workers``
+    processes (spawned, one torch thread each; one: in this process) or Ray at ``address``;
+    ``on_done`` receives each task's records as it finishes."""
+    from ..runner import Task, stream
+
+    if workers == 1 and address is None:
         init_worker()
-        for task in tasks:
-            on_done(task_fn(task))
+    jobs = [Task(task_fn, {"task": t}) for t in tasks]
+    with tqdm(total=len(tasks), desc="fits", unit="task", smoothing=0.05) as bar:
+        for _, recs, _ in stream(jobs, min(workers, max(len(jobs), 1)), address):
+            on_done(recs)
             bar.update()
 
 
 def run(study: Study, fp: str, cache: Path, resume: bool, workers: int,
-        task_fn: Callable[[dict], list[dict]] = run_task) -> list[dict]:
+        task_fn: Callable[[dict], list[dict]] = run_task,
+        address: str | None = None) -> list[dict]:
     """Fit what the cache lacks (all of it unless ``resume``) with ``task_fn`` and return every
     record of ``fp`` in the cache."""
     cache.parent.mkdir(parents=True, exist_ok=True)
@@ -100,5 +99,5 @@ def run(study: Study, fp: str, cache: Path, resume: bool, workers: int,
         def done(recs):
             append(f, recs)
             records.extend(recs)
-        run_local(tasks, workers, done, task_fn)
+        run_local(tasks, workers, done, task_fn, address)
     return records

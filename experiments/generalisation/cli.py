@@ -30,7 +30,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="numbers of trajectories for grids of side >= 20 (default: --n-traj)")
     p.add_argument("--experts", nargs="+", default=list(EXPERTS), choices=EXPERTS)
     p.add_argument("--priors", nargs="+", default=list(PRIORS), choices=PRIORS)
-    p.add_argument("--workers", type=int, default=2, help="processes (at most 2)")
+    p.add_argument("--workers", type=int, default=2,
+                   help="processes (at most 2 without --address)")
+    p.add_argument("--address", default=None,
+                   help="run the fits on Ray: 'local', 'auto' or 'ray://HOST:PORT' (the ray "
+                        "extra; default: a local process pool)")
     p.add_argument("--quick", action="store_true",
                    help="tiny smoke configuration: 6x6 and 8x8, N = 1, 3, 2 seeds")
     p.add_argument("--resume", action="store_true",
@@ -55,7 +59,7 @@ def parse_args(argv=None) -> tuple[Study, argparse.Namespace]:
                       n_traj_large=tuple(args.n_traj_large) if args.n_traj_large else None,
                       experts=tuple(args.experts), priors=tuple(args.priors), seeds=args.seeds,
                       name=args.name or "generalisation")
-    args.workers = max(1, min(args.workers, 2))
+    args.workers = max(1, args.workers if args.address else min(args.workers, 2))
     args.command = "python -m experiments.generalisation " + shlex.join(
         sys.argv[1:] if argv is None else list(argv))
     return study, args
@@ -79,7 +83,7 @@ def main(argv=None) -> int:
         started = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         commit, where = git_commit(), machine()
         before = sum(study.covers(r) for r in load_cache(cache, fp)) if args.resume else 0
-        records = run(study, fp, cache, args.resume, args.workers)
+        records = run(study, fp, cache, args.resume, args.workers, address=args.address)
         new = sum(study.covers(r) for r in records) - before
         log_invocation(log_path, {
             "command": args.command, "started": started, "commit": commit, "machine": where,

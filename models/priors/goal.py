@@ -91,7 +91,13 @@ class Boltzmann(Prior):
         return float(self.log_prob_many(torch.as_tensor(policy)[None], n_actions)[0])
 
     def hypothesis_posterior(self, policy: Tensor) -> Tensor:
-        """(G,) p(g | pi): which goal (hypothesis) the policy serves."""
+        """(G,) p(g | pi): which goal (hypothesis) the given policy serves.
+
+        At a fitted policy this is a *plug-in*, not p(g | y): the states the data never visit
+        were filled in by the prior itself and count as evidence for its goal (measured in
+        tutorial 14: several nats too confident). The Bayesian answer, per-goal evidence with
+        the policy integrated out, is ``inference.goal_posterior(model, demos, goals, beta)``.
+        """
         return torch.softmax(self._joint(torch.as_tensor(policy)[None])[0], -1)
 
     def _objective(self, Q: Tensor, policy: Tensor) -> float:
@@ -124,7 +130,8 @@ class GoalDirected(Boltzmann):
 
     ``Q*_g`` comes from value iteration with cost 1 per step until the goal state is reached
     (discount ``gamma``). Several candidate goals are marginalised with ``goal_probs``;
-    :meth:`hypothesis_posterior` then says which goal a policy serves.
+    :meth:`hypothesis_posterior` then says which goal a given policy serves (a plug-in at a
+    fitted policy; ``inference.goal_posterior`` gives p(g | y) from per-goal evidence).
 
     Args:
         env: the environment.

@@ -45,8 +45,8 @@ QUESTIONS = {
     "goal identification": {
         "world": SMALL, "truth": {"draw": {"prior": "goal", "goal": 5, "beta": 2.0}},
         "specs": [{"prior": "goal", "goal": 5, "beta": 2.0},
-                  {"prior": "goal", "goal": 2, "beta": 2.0}], "ns": [1, 2, 4, 8, 16],
-        "text": "log p(y | goal 5) - log p(y | goal 2) on the 2x3 grid (GoalDirected beta 2), "
+                  {"prior": "goal", "goal": 3, "beta": 2.0}], "ns": [1, 2, 4, 8, 16],
+        "text": "log p(y | goal 5) - log p(y | goal 3) on the 2x3 grid (GoalDirected beta 2), "
                 "policies drawn from the goal-5 prior, trajectories of 5 steps."},
     "deterministic vs stochastic": {
         "world": LINE, "truth": {"draw": {"prior": "uniform"}},

@@ -51,9 +51,10 @@ QUESTIONS = {
     "deterministic vs stochastic": {
         "world": LINE, "truth": {"draw": {"prior": "uniform"}},
         "specs": [{"prior": "uniform"}, {"prior": "dirichlet", "alpha": 1.0}],
-        "ns": [1, 2, 4, 8],
+        "ns": [1, 2, 3], "length": 3,
         "text": "log p(y | deterministic, Uniform) - log p(y | Dirichlet(1)) on the 1x3 grid, "
-                "a uniformly drawn deterministic policy, trajectories of 5 steps."},
+                "a uniformly drawn deterministic policy, trajectories of 3 steps (the exact "
+                "Dirichlet evidence's count tables limit N)."},
     "prior family": {
         "world": SMALL, "truth": {"policy": [3, 3, 1, 3, 3, 0]},
         "specs": [{"prior": "potts", "beta": 1.0}, {"prior": "uniform"}], "ns": [1, 2, 4, 8, 16],
@@ -94,7 +95,8 @@ def calibration(args) -> dict:
 
 def tell(args) -> dict:
     jobs = [Task(tasks.tell_task, {"question": q, "world": cfg["world"], "specs": cfg["specs"],
-                                   "truth": cfg["truth"], "n_traj": n, "length": 5,
+                                   "truth": cfg["truth"], "n_traj": n,
+                                   "length": cfg.get("length", 5),
                                    "seed": seed, "method": args.method})
             for q, cfg in QUESTIONS.items() for n in cfg["ns"] for seed in range(args.seeds)]
     return report.tell_summary(run_sweep(jobs, CACHE / "tell", workers=args.workers,

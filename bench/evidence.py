@@ -62,7 +62,7 @@ def run(args) -> list[dict]:
     for name, prior in _priors(env, args.priors).items():
         family = "dirichlet" if isinstance(prior, Dirichlet) else "deterministic"
         ref = _one(model, demos, prior, args.reference, 12345, **_reference_options(
-            args.reference, args.reference_scale))
+            args.reference, family, args.reference_scale))
         for method in ESTIMATORS[family]:
             row = {"prior": name, **_one(model, demos, prior, method, 0)}
             if "value" in row and "value" in ref:
@@ -72,11 +72,19 @@ def run(args) -> list[dict]:
     return rows
 
 
-def _reference_options(method: str, scale: float) -> dict:
-    """Settings of the long reference run: ``scale`` times the defaults' work."""
-    return {"chib": {"n_sweeps": int(2000 * scale)},
-            "ais": {"n_temperatures": int(200 * scale)},
-            "importance": {"n_draws": int(2000 * scale)}}.get(method, {})
+#: The default work of each estimator (inference.evidence's defaults), scaled for the reference.
+DEFAULT_WORK = {("chib", "deterministic"): ("n_sweeps", 300),
+                ("chib", "dirichlet"): ("n_sweeps", 1000),
+                ("ais", "deterministic"): ("n_temperatures", 200),
+                ("ais", "dirichlet"): ("n_temperatures", 200),
+                ("importance", "deterministic"): ("n_draws", 2000),
+                ("importance", "dirichlet"): ("n_draws", 2000)}
+
+
+def _reference_options(method: str, family: str, scale: float) -> dict:
+    """Settings of the long reference run: ``scale`` times the default work."""
+    key, work = DEFAULT_WORK[method, family]
+    return {key: int(work * scale)}
 
 
 def _fmt(row) -> str:

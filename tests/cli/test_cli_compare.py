@@ -125,3 +125,14 @@ def test_missing_candidates_file_and_option(cli, tiny_file, tmp_path):
     assert code == 1 and "none.toml" in err
     code, _, err = cli("compare", tiny_file)
     assert code == 2 and "--candidates" in err
+
+
+def test_folds_and_plot(cli, tiny_file, tmp_path):
+    toml = _toml(tmp_path, '[candidates.u]\n[candidates.g]\nprior = "goal"\ngoal = "1,2"\n')
+    plot = tmp_path / "cmp.png"
+    code, out, err = cli("compare", tiny_file, "--candidates", toml, "--folds", "2", "--plot",
+                         plot, "--quiet")
+    assert code == 0, err
+    assert "held-out (2 folds)" in out and plot.stat().st_size > 0
+    code, _, err = cli("compare", tiny_file, "--candidates", toml, "--folds", "7")
+    assert code == 1 and "--folds 7 is more than the 6 trajectories" in err

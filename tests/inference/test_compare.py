@@ -201,3 +201,14 @@ def test_probability_and_bayes_factor_identities(values):
         c.log_bayes_factor(a, b) + c.log_bayes_factor(b, d), abs=1e-9)
     assert c.probabilities[c.best] == max(c.probabilities.values())
     assert all(0 <= se < math.inf for se in c.probability_stderr.values())
+
+
+def test_mixture_candidates_compare_exactly():
+    env = models.GridWorld(1, 2, slip=0.1)
+    obs = models.NeighborNoise(env, 0.9)
+    cands = mixture_candidates(env, obs, ks=(1, 2))
+    demos = cands["K=1"][0].simulate(torch.tensor([3, 2]), 4, 4, seed=0)
+    result = inference.compare(cands, demos, method="exact")
+    for name, (model, prior) in cands.items():  # (K, S) tables: 4^(K S) of them
+        assert result.log_evidence[name] == pytest.approx(
+            inference.brute_force(model, demos, prior).log_evidence, abs=1e-9)

@@ -77,8 +77,8 @@ DEFAULT_WORK = {("chib", "deterministic"): ("n_sweeps", 300),
                 ("chib", "dirichlet"): ("n_sweeps", 1000),
                 ("ais", "deterministic"): ("n_temperatures", 200),
                 ("ais", "dirichlet"): ("n_temperatures", 200),
-                ("importance", "deterministic"): ("n_draws", 2000),
-                ("importance", "dirichlet"): ("n_draws", 2000)}
+                ("importance", "deterministic"): ("n_draws", 4000),
+                ("importance", "dirichlet"): ("n_draws", 4000)}
 
 
 def _reference_options(method: str, family: str, scale: float) -> dict:

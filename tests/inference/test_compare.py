@@ -212,3 +212,17 @@ def test_mixture_candidates_compare_exactly():
     for name, (model, prior) in cands.items():  # (K, S) tables: 4^(K S) of them
         assert result.log_evidence[name] == pytest.approx(
             inference.brute_force(model, demos, prior).log_evidence, abs=1e-9)
+
+
+def test_estimated_evidence_ranks_the_generating_goal_first(world):
+    env, model, demos = world
+    cands = goal_candidates(model, [0, 5], beta=3.0)
+    est = inference.compare(cands, demos, method="importance", seed=0)
+    exact = inference.compare(cands, demos, method="exact")
+    assert est.best == exact.best == "goal 5"
+    for n in cands:
+        assert est.methods[n] == "importance" and est.stderr[n] > 0
+        assert abs(est.log_evidence[n] - exact.log_evidence[n]) <= 3 * est.stderr[n] + 0.1
+    bf = est.log_bayes_factor("goal 5", "goal 0")
+    assert bf.stderr == pytest.approx(math.hypot(est.stderr["goal 5"], est.stderr["goal 0"]))
+    assert "±" in est.table()

@@ -56,9 +56,9 @@ def _one(model, demos, prior, method, seed, **options) -> dict:
             "seconds": time.perf_counter() - start, "bound": bool(ev.diagnostics.get("bound"))}
 
 
-def run(args) -> list[dict]:
+def run(args):
+    """Yield one row per (prior, estimator) as it is measured."""
     env, model, demos = problem(args.trajectories, args.length, args.side)
-    rows = []
     for name, prior in _priors(env, args.priors).items():
         family = "dirichlet" if isinstance(prior, Dirichlet) else "deterministic"
         ref = _one(model, demos, prior, args.reference, 12345, **_reference_options(
@@ -68,8 +68,7 @@ def run(args) -> list[dict]:
             if "value" in row and "value" in ref:
                 row["error"] = row["value"] - ref["value"]
                 row["ref"] = ref
-            rows.append(row)
-    return rows
+            yield row
 
 
 #: The default work of each estimator (inference.evidence's defaults), scaled for the reference.
@@ -112,13 +111,14 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     start = time.perf_counter()
-    rows = run(args)
     print(f"## log_evidence on {args.side}x{args.side}, {args.trajectories} x {args.length} "
           f"steps; reference: {args.reference} x{args.reference_scale:g}\n")
     print("| prior | estimator | seconds | log evidence ± se | error vs reference | "
           "|error| / se | note |\n|---|---|---|---|---|---|---|")
-    for row in rows:
-        print(_fmt(row))
+    rows = []
+    for row in run(args):
+        rows.append(row)
+        print(_fmt(row), flush=True)
     refs = {r["prior"]: r["ref"] for r in rows if "ref" in r}
     for prior, ref in refs.items():
         print(f"\nreference ({prior}): {ref['value']:.3f} ± {ref['stderr']:.3f} in "

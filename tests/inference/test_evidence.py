@@ -206,3 +206,26 @@ def test_evidence_describe_round_trips_json(problem):
     d = json.loads(json.dumps(ev.describe()))
     assert d["log_evidence"] == ev.log_evidence and d["method"] == "exact"
     assert "exact" in str(ev)
+
+
+def test_an_estimated_potts_normaliser_is_reported(problem, monkeypatch):
+    """Where log Z is only estimated (AIS beyond the exact budget), the evidence says so and
+    carries the normaliser's standard error."""
+    from models.priors import normalisers
+    env, model, demos = problem
+    exact = inference.log_evidence(model, demos, Potts(env.neighbors, 0.8), method="exact")
+    monkeypatch.setattr(normalisers, "EXACT_BUDGET", 8)
+    est = inference.log_evidence(model, demos, Potts(env.neighbors, 0.8), method="exact")
+    assert est.normaliser_estimated and not exact.normaliser_estimated
+    assert est.stderr == pytest.approx(est.diagnostics["normaliser_stderr"]) and est.stderr > 0
+    assert abs(est.log_evidence - exact.log_evidence) < 3 * est.stderr + 0.02
+    assert "normaliser estimated" in str(est)
+
+
+def test_evidence_saves_and_loads(problem, tmp_path):
+    _, model, demos = problem
+    ev = inference.log_evidence(model, demos, method="importance", seed=2, n_sweeps=40)
+    path = inference.save(tmp_path / "ev.json", ev, model)
+    back = inference.load(path).result
+    assert back.log_evidence == ev.log_evidence and back.stderr == ev.stderr
+    assert back.method == "importance" and back.diagnostics["seed"] == 2

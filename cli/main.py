@@ -28,6 +28,7 @@ from pgm.errors import ModelError
 
 from .args import UsageError, bounded_int, cpu_count, join_negative_values
 from .common import PROG
+from .compare import add_compare_parser
 from .demo import add_demo_parser, add_render_parser, demo_layout
 from .fit import add_fit_parser
 from .report import add_report_parser
@@ -90,6 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_fit_parser(sub, common)
     add_sample_parser(sub, common)
     add_report_parser(sub, common)
+    add_compare_parser(sub, common)
     add_render_parser(sub, common)
     return parser
 

@@ -2,6 +2,7 @@
 hyperparameter selection, metrics, and one path to save and load every result."""
 
 from .brute_force import BruteForceResult, brute_force
+from .comparison import Comparison, compare, goal_posterior
 from .em import EMResult, em, expected_counts
 from .evidence import Evidence, log_evidence
 from .metrics import evidence_classes, policy_accuracy
@@ -17,8 +18,9 @@ from .selection import (
 )
 from .vb import VBResult, vb
 
-__all__ = ["BruteForceResult", "EMResult", "Evidence", "FitRecord", "Loaded", "PosteriorSamples",
-           "SelectionResult", "VBResult", "adjusted_rand_index", "brute_force",
-           "cross_validate", "em", "evidence_classes", "expected_counts", "fit_with_selection",
-           "held_out_log_likelihood", "load", "load_fit", "log_evidence", "policy_accuracy",
-           "sample_posterior", "save", "save_fit", "score_trajectories", "trajectory_folds", "vb"]
+__all__ = ["BruteForceResult", "Comparison", "EMResult", "Evidence", "FitRecord", "Loaded",
+           "PosteriorSamples", "SelectionResult", "VBResult", "adjusted_rand_index",
+           "brute_force", "compare", "cross_validate", "em", "evidence_classes",
+           "expected_counts", "fit_with_selection", "goal_posterior", "held_out_log_likelihood",
+           "load", "load_fit", "log_evidence", "policy_accuracy", "sample_posterior", "save",
+           "save_fit", "score_trajectories", "trajectory_folds", "vb"]

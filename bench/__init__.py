@@ -13,13 +13,19 @@ at import time: the worker sets the thread count before torch and numpy load.
 #: Workload names in run order; the functions are in ``bench.workloads.WORKLOAD_FUNCTIONS``.
 WORKLOADS = ("W1", "W2", "W3", "W4", "W5", "W6", "S1")
 
-#: Sections for the second stage's estimators: name -> (module run as ``python -m bench.<name>``
-#: printing Markdown, its title, the extra arguments of its ``--quick`` smoke version).
+#: Sections for the second stage's estimators, each a module run as ``python -m bench.<name>``
+#: printing Markdown: name -> (title, its arguments, its ``--quick`` smoke version's).
 SECTIONS = {
     "variants": ("composed variants: the fast E-step against the same model's TraceEnum E-step",
-                 ("--repeat", "1", "--only", "mixture")),
+                 (), ("--repeat", "1", "--only", "mixture")),
     "samplers": ("posterior samplers: sweep costs, mixing, effective samples per second",
-                 ("--repeat", "1", "--draws", "200", "--nuts", "30")),
+                 (), ("--repeat", "1", "--draws", "200", "--nuts", "30")),
+    # W1 itself (20x20, 50 x 100) is out of reach for the estimators at their defaults (Chib's
+    # 4 x 300 sweeps take hours there): the section runs a 3x3 world, 4 x 10 steps
+    "evidence": ("evidence estimators: seconds and error against a long reference run",
+                 ("--side", "3", "--trajectories", "4", "--length", "10"),
+                 ("--side", "3", "--trajectories", "2", "--length", "6", "--priors",
+                  "uniform")),
 }
 
 TITLES = {

@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def run_section(name: str, quick: bool, timeout: float) -> dict:
     """{"name", "command", "markdown" (the module's stdout), "seconds"} or with "error"."""
-    args = list(SECTIONS[name][1]) if quick else []
+    args = list(SECTIONS[name][2 if quick else 1])
     command = f"python -m bench.{name}" + "".join(f" {a}" for a in args)
     start = time.perf_counter()
     try:

@@ -6,15 +6,16 @@
 #   TORCH_SPEC   the torch requirement installed first  (default: torch==2.13.0, the CPU wheel
 #                on the project's machines; elsewhere e.g. TORCH_SPEC=torch and
 #                TORCH_PIP_ARGS="--index-url <your CPU or CUDA wheel index>")
-#   EXTRAS       the optional dependency groups         (default: dev,docs,notebooks,bayes: the
-#                tests, the tutorials (with Jupyter's widgets) and the documentation site;
+#   EXTRAS       the optional dependency groups         (default: dev,docs,notebooks,bayes,ray:
+#                the tests, the tutorials (with Jupyter's widgets), the documentation site,
+#                ArviZ and Ray (the test run drives a small sweep on a local Ray instance);
 #                the package itself needs none)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
 PYTHON=${PYTHON:-python3}
 TORCH_SPEC=${TORCH_SPEC:-torch==2.13.0}
-EXTRAS=${EXTRAS:-dev,docs,notebooks,bayes}
+EXTRAS=${EXTRAS:-dev,docs,notebooks,bayes,ray}
 if [ ! -x "$VENV/bin/python" ]; then
     "$PYTHON" -m venv "$VENV"
 fi

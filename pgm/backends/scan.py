@@ -21,6 +21,7 @@ import torch
 from torch import Tensor
 
 from . import register
+from .torch import TorchBackend
 
 __all__ = ["ScanBackend", "log_matmul", "log_scan"]
 
@@ -94,17 +95,11 @@ def _moves(chain) -> Tensor:
     return torch.where(chain.mask[:, 1:, None, None], moves, eye)
 
 
-class ScanBackend:
-    """Associative scans (``backend="scan"``; module docstring)."""
+class ScanBackend(TorchBackend):
+    """Associative scans (``backend="scan"``; module docstring); like torch's loops it runs
+    every operator on any device and expands sparse evidence to the dense array."""
 
     name = "scan"
-    @staticmethod
-    def evidence(like):
-        return None  # sparse evidence is expanded to the dense array
-
-    @staticmethod
-    def supports(trans, like) -> str | None:
-        return None
 
     @staticmethod
     def forward(chain, store: bool = True) -> tuple[Tensor, Tensor]:

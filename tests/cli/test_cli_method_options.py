@@ -87,7 +87,8 @@ def test_outputs_never_replace_the_input_or_a_device(tmp_path, cli, data_file, n
     before = data_file.read_bytes()
     code, _, err = cli(*command[:1], data_file, *command[1:], "--output", data_file)
     assert code == 1 and data_file.read_bytes() == before
-    one_line(err, "must end in .json")
+    one_line(err)  # pgm sample also writes .npz: refused as the input itself
+    assert "must end in .json" in err or "same file as the input" in err, err
     alias = tmp_path / "alias.json"
     alias.symlink_to(data_file)
     code, _, err = cli(*command[:1], data_file, *command[1:], "--output", alias)

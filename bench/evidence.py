@@ -114,7 +114,7 @@ def main(argv=None) -> None:
     print(f"## log_evidence on {args.side}x{args.side}, {args.trajectories} x {args.length} "
           f"steps; reference: {args.reference} x{args.reference_scale:g}\n")
     print("| prior | estimator | seconds | log evidence ± se | error vs reference | "
-          "|error| / se | note |\n|---|---|---|---|---|---|---|")
+          "abs. error / se | note |\n|---|---|---|---|---|---|---|")
     rows = []
     for row in run(args):
         rows.append(row)

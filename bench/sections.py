@@ -41,7 +41,9 @@ def section_markdown(section: dict) -> str:
     if "error" in section:
         return "\n".join(head + ["**Not measured**: the run failed:", "", "```",
                                  section["error"].strip(), "```"])
-    return "\n".join(head + [section["markdown"]])
+    body = "\n".join(f"#{line}" if line.startswith("#") else line  # its headings one level down
+                     for line in section["markdown"].splitlines())
+    return "\n".join(head + [body])
 
 
 def parse_sections(text: str) -> list[str]:

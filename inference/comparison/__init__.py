@@ -5,7 +5,7 @@ candidates (:mod:`.hypotheses`: goals, observation noise and slip grids, prior f
 deterministic against stochastic, mixtures of K experts)."""
 
 from . import store  # noqa: F401  (registers the "comparison" result kind)
-from .compare import compare, predictive_log_likelihood
+from .core import compare, predictive_log_likelihood
 from .hypotheses import (
     goal_candidates,
     goal_posterior,

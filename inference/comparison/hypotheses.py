@@ -57,7 +57,7 @@ def goal_posterior(model: PolicyModel, demos, goals: Iterable[int], beta: float 
     Returns the :class:`~inference.comparison.Comparison` over the goals (names ``"goal g"``;
     ``.probabilities`` is ``p(g | y)``); ``goal_probs`` (G,) is the prior over goals (default
     uniform)."""
-    from .compare import compare
+    from .core import compare
 
     goals = list(goals)
     cands = goal_candidates(model, goals, beta, gamma)

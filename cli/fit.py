@@ -21,6 +21,8 @@ where.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
 
 from pgm.errors import ModelError
@@ -92,6 +94,19 @@ def _plot_check(args):
     return check
 
 
+@contextlib.contextmanager
+def signals_held():
+    """Defer SIGINT and SIGTERM (delivered on exit) where the platform allows it."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 def interrupt_status(exc: KeyboardInterrupt) -> tuple[int, str]:
     """(exit status, what happened) of Ctrl-C (130) or SIGTERM (143)."""
     number = getattr(exc, "signal_number", 2)
@@ -128,8 +143,9 @@ def _run(args, job: Job, prior) -> object | int:
                          accuracy=accuracies(best.policy, job.true, job.visited))
         if done < args.restarts:
             extra["partial"] = {"restarts_done": done, "restarts_requested": args.restarts}
-        report.write_fit(args.output, job.model, best, prior=prior, **extra)
-        saved.append(done)
+        with signals_held():  # a signal lands after ``saved`` knows about the new file
+            report.write_fit(args.output, job.model, best, prior=prior, **extra)
+            saved.append(done)
 
     try:
         result = inference.em(job.model, job.demos, prior, n_restarts=args.restarts,

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 
 from ..samplers.collapsed import compiled_prior, sweep
+from ..samplers.posterior import streams  # noqa: F401  (the estimators draw their chains from it)
 from ..samplers.support import supported
 from .priors import Normalised, _inner, log_prior_many
 
@@ -28,15 +28,6 @@ def sampling_prior(prior):
     wrapped in :class:`Normalised` for the regions priors)."""
     inner, _ = _inner(prior)
     return Normalised(prior) if hasattr(inner, "log_marginal_many") else prior
-
-
-def streams(seed: int, n: int):
-    """``n`` (torch generator, numpy generator) pairs spawned from ``seed``."""
-    out = []
-    for child in np.random.SeedSequence(seed).spawn(n):
-        gen = torch.Generator().manual_seed(int(child.generate_state(1, np.uint64)[0] >> 1))
-        out.append((gen, np.random.default_rng(child)))
-    return out
 
 
 def joint(model, demos, prior, tables: torch.Tensor) -> torch.Tensor:

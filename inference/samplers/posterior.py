@@ -79,7 +79,8 @@ def _check(model, demos, prior, numbers, seed, method, family):
                          f"{type(model).__name__} has tables of shape {model.policy_shape}")
 
 
-def _generators(seed: int, n_chains: int):
+def streams(seed: int, n_chains: int):
+    """``n_chains`` (torch generator, numpy generator) pairs spawned from ``seed``."""
     out = []
     for child in np.random.SeedSequence(seed).spawn(n_chains):
         gen = torch.Generator().manual_seed(int(child.generate_state(1, np.uint64)[0] >> 1))
@@ -194,12 +195,12 @@ def sample_posterior(model: PolicyModel, demos: Demonstrations, prior: Prior | N
     table_prior = for_table(prior, model.policy_shape) if family == "deterministic" else prior
     seed = secrets.randbits(63) if seed is None else int(seed)
     t0 = time.perf_counter()
-    streams = _generators(seed, n_chains)
-    starts = _starts(model, demos, table_prior, family, init, streams)
+    streams_ = streams(seed, n_chains)
+    starts = _starts(model, demos, table_prior, family, init, streams_)
     out, acceptance = [], []
     with tqdm(total=n_chains * (warmup + n_samples * thin), disable=not progress,
               desc=f"{method} Gibbs", unit="sweep", leave=False) as bar:
-        for (gen, rng), start in zip(streams, starts, strict=True):
+        for (gen, rng), start in zip(streams_, starts, strict=True):
             chain = _chain(model, demos, table_prior, family, method, start, gen, rng)
             out.append(_run(chain, n_samples, warmup, thin, bar))
             if hasattr(chain, "acceptance"):

@@ -59,33 +59,52 @@ __all__ = ["Counts", "Posterior", "expected_counts", "forward_backward", "log_li
            "viterbi", "sample_paths"]
 
 
-def _in_range(w: Tensor, shape: tuple[int, int, int]) -> Tensor:
-    """(B,) bool: trajectories whose pairwise weights keep the counts finite.
+def _in_range(wmax: Tensor, shape: tuple[int, int, int]) -> Tensor:
+    """(B,) bool: trajectories whose pairwise weights keep the counts finite, from their largest
+    weight ``wmax`` (B,).
 
     w_t+1[j] is about 1 / (c_t c_t+1) where P[i, j] is tiny, so it can overflow although every
     pair marginal alpha_t[i] P[i, j] w_t+1[j] is at most 1; the counts sum B T S products of
     alpha <= 1, P <= 1 and w, so w <= finfo.max / (B T S) keeps them finite. Trajectories
     beyond (or with non-finite w) are redone in log space.
     """
-    if w.shape[1] == 0:
-        return torch.ones(w.shape[0], dtype=torch.bool, device=w.device)
     B, T, S = shape
-    return w.flatten(1).amax(-1) <= torch.finfo(w.dtype).max / (B * T * S)
+    return wmax <= torch.finfo(wmax.dtype).max / (B * T * S)
 
 
-def _fast_posterior(chain: Chain, alpha: Tensor, scale: Tensor, backend
-                    ) -> tuple[Posterior | None, Tensor]:
-    """The scaled posterior of the trajectories whose weights are in range (None if none is),
-    and the (B,) mask of those trajectories."""
-    gamma, w = backend.smooth(chain, alpha, scale)
-    ok = _in_range(w, chain.shape)
+def _largest(w: Tensor) -> Tensor:
+    """(B,) the largest pairwise weight of each trajectory of (B, T - 1, S) w (0 if T = 1)."""
+    return w.flatten(1).amax(-1) if w.shape[1] else w.new_zeros(w.shape[0])
+
+
+def _fast_statistics(chain: Chain, alpha: Tensor, scale: Tensor, backend, marginals: bool
+                     ) -> tuple[Posterior | None, Tensor]:
+    """The scaled statistics of the trajectories whose weights are in range (None if none is),
+    and the (B,) mask of those trajectories; ``state_marginals`` is None unless ``marginals``.
+    A backend's one-pass ``statistics`` is used where it has one (it may overwrite alpha),
+    else ``smooth``."""
+    one_pass = getattr(backend, "statistics", None)
+    stats = one_pass(chain, alpha, scale, marginals) if one_pass is not None else None
+    if stats is None:
+        gamma, w = backend.smooth(chain, alpha, scale)
+        wmax = _largest(w)
+    else:
+        gamma, counts, initial, wmax = stats
+    ok = _in_range(wmax, chain.shape)
     if not ok.all():
-        chain, alpha, scale, gamma, w = chain.rows(ok), alpha[ok], scale[ok], gamma[ok], w[ok]
-    if not len(alpha):
-        return None, ok
-    return Posterior(log_likelihood=scaled_log_likelihood(chain, scale), state_marginals=gamma,
-                     transition_counts=chain.trans.counts(alpha[:, :-1], w),
-                     initial_counts=gamma[:, 0].sum(0)), ok
+        if not ok.any():
+            return None, ok
+        chain, alpha, scale = chain.rows(ok), alpha[ok], scale[ok]
+        if stats is None:
+            gamma, w = gamma[ok], w[ok]
+        else:  # (alpha may have been overwritten: rerun the forward pass)
+            alpha, scale = backend.forward(chain)
+            gamma, counts, initial, _ = one_pass(chain, alpha, scale, marginals)
+    if stats is None:
+        counts, initial = chain.trans.counts(alpha[:, :-1], w), gamma[:, 0].sum(0)
+    return Posterior(log_likelihood=scaled_log_likelihood(chain, scale),
+                     state_marginals=gamma if marginals else None,
+                     transition_counts=counts, initial_counts=initial), ok
 
 
 def forward_backward(log_init, log_trans, log_obs, lengths=None, *,
@@ -112,26 +131,31 @@ def forward_backward(log_init, log_trans, log_obs, lengths=None, *,
     return _posterior(chain, backends.resolve(backend, chain.trans, chain.emis))
 
 
-def _posterior(chain: Chain, backend) -> Posterior:
-    """forward_backward on prepared potentials."""
+def _posterior(chain: Chain, backend, marginals: bool = True) -> Posterior:
+    """forward_backward on prepared potentials (``state_marginals`` None unless ``marginals``)."""
     alpha, scale = backend.forward(chain)
     bad = unsafe(chain, scale)
     fast = None
     if not bad.all():
         safe = ~bad
-        fast, ok = _fast_posterior(*((chain, alpha, scale) if not bad.any() else
-                                     (chain.rows(safe), alpha[safe], scale[safe])), backend)
+        fast, ok = _fast_statistics(*((chain, alpha, scale) if not bad.any() else
+                                      (chain.rows(safe), alpha[safe], scale[safe])), backend,
+                                    marginals)
         bad[safe] = ~ok
     if not bad.any():
         return fast
     slow = log_posterior(chain.rows(bad))
     safe = ~bad
     ll = torch.empty(len(bad), dtype=torch.float64, device=alpha.device)
-    gamma = torch.empty_like(alpha)
-    ll[bad], gamma[bad] = slow.log_likelihood, slow.state_marginals
+    gamma = torch.empty_like(alpha) if marginals else None
+    ll[bad] = slow.log_likelihood
     counts, initial = slow.transition_counts, slow.initial_counts
+    if marginals:
+        gamma[bad] = slow.state_marginals
     if fast is not None:
-        ll[safe], gamma[safe] = fast.log_likelihood, fast.state_marginals
+        ll[safe] = fast.log_likelihood
+        if marginals:
+            gamma[safe] = fast.state_marginals
         initial = initial + fast.initial_counts
         counts = add_counts(counts, fast.transition_counts)
     return Posterior(log_likelihood=ll, state_marginals=gamma, transition_counts=counts,
@@ -177,7 +201,9 @@ def expected_counts(log_init, log_trans, log_obs, lengths=None, *,
     (numba's) the recursions keep only the states each observation allows: O(K K_P) per step
     for row-sparse transitions (K states per symbol, K_P successors per state), O(K S) for
     dense ones, and O(total slots) memory, so a 10000-state grid costs what a 5-state chain
-    does. Otherwise this is forward_backward.
+    does. On dense evidence the numba backend's backward pass
+    (:func:`pgm.kernels.backward_counts`) keeps alpha (B, T, S) and no other (B, T, S) array;
+    other backends run forward_backward's recursions.
     """
     if isinstance(log_obs, SparseEvidence):
         return _sparse_statistics(log_init, log_trans, log_obs, lengths, True, True, backend)
@@ -189,7 +215,7 @@ def _dense_statistics(chain: Chain, counts: bool, strict: bool, backend) -> Coun
     """log p(y_b) and, if ``counts``, the counts (else None) on prepared potentials."""
     if not counts:
         return Counts(_chain_log_likelihood(chain, strict, backend), None, None)
-    post = _posterior(chain, backend)
+    post = _posterior(chain, backend, marginals=False)
     return Counts(post.log_likelihood, post.transition_counts, post.initial_counts)
 
 

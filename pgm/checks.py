@@ -14,7 +14,7 @@ from torch import Tensor
 from .errors import ModelError
 
 __all__ = ["ROW_SUM_TOL", "TIE_RTOL", "as_float64", "as_int64", "beats", "integer",
-           "log_potentials", "probability_table", "real_number"]
+           "log_potentials", "potential_limit", "probability_table", "real_number"]
 
 #: The one tie tolerance of every score comparison (EM, the priors' M-steps, the MRF solvers):
 #: ``new`` beats ``old`` only by more than ``TIE_RTOL * (1 + |old|)``, so round-off cannot pick
@@ -187,6 +187,11 @@ def as_int64(x: Any, what: str, low: int | None = None, high: int | None = None,
     return t
 
 
+def potential_limit(dtype: torch.dtype, T: int) -> float:
+    """The largest |log potential| a T-step chain accepts: finfo.max / (8 T) (log_potentials)."""
+    return torch.finfo(dtype).max / (8 * T)
+
+
 def log_potentials(x: Tensor, name: str, T: int) -> None:
     """Raise ModelError at the first NaN or +inf entry of the log potentials ``x``, or finite
     one with ``|x| > finfo.max / (8 T)``: a path's log potential, a sum of 2T entries (and the
@@ -197,7 +202,7 @@ def log_potentials(x: Tensor, name: str, T: int) -> None:
     """
     if x.numel() == 0:
         return
-    limit = torch.finfo(x.dtype).max / (8 * T)
+    limit = potential_limit(x.dtype, T)
     lo, hi = torch.aminmax(x)
     if hi <= limit and (lo >= -limit or torch.where(torch.isneginf(x), 0.0, x).amin() >= -limit):
         return  # (NaN compares false: it takes the slow path)

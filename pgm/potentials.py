@@ -14,7 +14,8 @@ from dataclasses import dataclass, replace
 import torch
 from torch import Tensor
 
-from .checks import as_float64, as_int64, log_potentials
+from . import kernels
+from .checks import as_float64, as_int64, log_potentials, potential_limit
 from .errors import ModelError
 from .evidence import SparseEvidence
 from .operators import Transitions, as_operator
@@ -101,14 +102,20 @@ def prepare(log_init, log_trans, log_obs, lengths) -> Chain:
     dtype = log_obs.dtype
     log_init, log_trans, init, init_shift, trans = prepare_potentials(
         log_init, log_trans, B, T, S, dtype)
-    log_potentials(log_obs, "log_obs", T)
+    compiled = kernels.usable(log_obs)
+    if not (compiled and kernels.within_range(log_obs, potential_limit(dtype, T))):
+        log_potentials(log_obs, "log_obs", T)  # (locates what is wrong)
     lengths = lengths_of(lengths, B, T, log_obs.device)
     mask = torch.arange(T, device=log_obs.device) < lengths[:, None]
+    if compiled:  # one pass, ones past the lengths
+        emis, emis_shift = kernels.shifted_exp(log_obs, lengths)
     if not bool(mask.all()):
         log_obs = torch.where(mask[..., None], log_obs, torch.zeros((), dtype=dtype))
-    emis, emis_shift = _shifted_exp(log_obs, (-1,))
+    if not compiled:
+        emis, emis_shift = _shifted_exp(log_obs, (-1,))
+        emis_shift = emis_shift[..., 0]
     return Chain(init=init, init_shift=init_shift, trans=trans, emis=emis,
-                 emis_shift=emis_shift[..., 0], mask=mask, lengths=lengths, log_init=log_init,
+                 emis_shift=emis_shift, mask=mask, lengths=lengths, log_init=log_init,
                  log_trans=log_trans, log_obs=log_obs, ids=torch.arange(B, device=log_obs.device))
 
 

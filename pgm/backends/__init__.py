@@ -11,6 +11,11 @@ A backend is an object with
   the length);
 * ``smooth(chain, alpha, scale) -> (gamma (B, T, S), w (B, T - 1, S))``: gamma = alpha beta
   and the pairwise weights w_t = e_t beta_t / c_t of steps t >= 1 (zero past the length);
+* optionally ``statistics(chain, alpha, scale, marginals) -> (gamma or None, counts, initial
+  (S,), wmax (B,)) or None``: the EM statistics in one backward pass that stores gamma only if
+  ``marginals`` (it may write them over ``alpha``) and no pairwise weights
+  (:func:`pgm.kernels.backward_counts`); ``None`` (or no such method): they are computed from
+  ``smooth``'s output;
 * ``evidence(like)``: None, or a pass on :class:`pgm.SparseEvidence` for tensors like
   ``like`` (:func:`pgm.kernels.evidence_pass`'s signature); without one sparse evidence is
   expanded to the dense array.

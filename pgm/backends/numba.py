@@ -41,10 +41,16 @@ class NumbaBackend:
 
     @staticmethod
     def smooth(chain, alpha: Tensor, scale: Tensor) -> tuple[Tensor, Tensor]:
+        """gamma and the weights w by torch's loops: the engine calls :meth:`statistics`, which
+        needs no w, wherever the compiled pass applies."""
+        return TorchBackend.smooth(chain, alpha, scale)
+
+    @staticmethod
+    def statistics(chain, alpha: Tensor, scale: Tensor, marginals: bool) -> tuple | None:
         if not kernels.usable(chain.emis):
-            return TorchBackend.smooth(chain, alpha, scale)
-        gamma, w = kernels.backward(chain.trans, chain.emis, scale, alpha, chain.lengths)
-        return gamma, w[:, 1:]
+            return None
+        return kernels.backward_counts(chain.trans, chain.emis, scale, alpha, chain.lengths,
+                                       marginals, in_place=alpha.is_contiguous())
 
 
 register(NumbaBackend())

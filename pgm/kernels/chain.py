@@ -1,10 +1,13 @@
-"""Compiled (numba) inner loops of the scaled forward and backward recursions, for CPU tensors.
+"""Compiled (numba) inner loops of the scaled recursions, for CPU tensors: the forward pass,
+the transition products both passes share, and the sparse-evidence pass.
 
 The per-step work of :mod:`pgm.chain` is a (B, S) x (S, S) product, an elementwise product
 with the evidence and a normalisation: a handful of operations whose Python and dispatch cost
 dominates when done step by step in torch (~20 torch calls per step, ~100 us at S = 100).
-Here each pass over T steps is one compiled call: dense products still go to BLAS (``np.dot``
-on the (B, S) batch), row-sparse products are O(S K) loops that skip states of zero mass.
+Here each pass over T steps is one compiled call: a dense product goes to BLAS (``np.dot`` on
+the (B, S) batch) when most states carry mass, and otherwise, as row-sparse products always
+are, it is a loop over the states of non-zero mass (the evidence usually allows a few).
+The backward pass is :mod:`pgm.kernels.dense`.
 
 Transitions come in one of three kinds (``KIND_*``); arguments a kind does not use are empty
 arrays, so that one compiled signature per dtype serves all:
@@ -25,9 +28,9 @@ import torch
 from numba import njit
 from torch import Tensor
 
-from .sparse import RowSparse
+from ..sparse import RowSparse
 
-__all__ = ["usable", "forward", "backward", "evidence_pass", "warm_up"]
+__all__ = ["usable", "forward", "evidence_pass"]
 
 KIND_SHARED, KIND_BATCHED, KIND_SPARSE = 0, 1, 2
 
@@ -51,15 +54,17 @@ def _add_row(a, s, out, kind, mat, m, index, values):
 def _times(x, out, kind, mat, index, values, forward):
     """out = x @ M (``forward``) or out = (M @ x^T)^T (backward), per trajectory; (B, S)."""
     B, S = x.shape
-    if kind == KIND_SHARED:
-        np.dot(x, mat[0], out)
-    elif forward or kind == KIND_BATCHED:  # rows of zero mass skipped; the backward pass
-        # gets batched matrices transposed, so out = x @ M serves it too
+    if kind == KIND_SHARED and 2 * np.count_nonzero(x) > B * S:
+        np.dot(x, mat[0], out)  # mostly non-zero: one BLAS product for the batch
+    elif forward or kind != KIND_SPARSE:  # rows of zero mass skipped (the mass of a step sits
+        # where its evidence is non-zero); the backward pass gets dense matrices transposed,
+        # so out = x @ M serves it too
         out[:] = 0.0
         for b in range(B):
+            m = 0 if kind == KIND_SHARED else b
             for i in range(S):
                 if x[b, i] != 0.0:
-                    _add_row(x[b, i], i, out[b], kind, mat, b, index, values)
+                    _add_row(x[b, i], i, out[b], kind, mat, m, index, values)
     else:
         K = index.shape[1]
         for b in range(B):
@@ -98,34 +103,6 @@ def _forward(init, emis, lengths, kind, mat, index, values, alpha, scale):
                         a[b, s] *= inv
             if store:
                 alpha[b, t] = a[b]
-
-
-@_jit
-def _backward(emis, scale, alpha, lengths, kind, mat, index, values, gamma, w):
-    """gamma = alpha * beta and w_t = e_t * beta_t / c_t (B, T, S), zero past the lengths.
-
-    beta_{T-1} = 1, beta_t = P @ w_{t+1} (module docstring of pgm.chain); w[:, 0] is unused.
-    """
-    B, T, S = emis.shape
-    beta = np.ones((B, S), dtype=emis.dtype)
-    x = np.empty((B, S), dtype=emis.dtype)
-    for t in range(T - 1, -1, -1):
-        if t < T - 1:
-            _times(x, beta, kind, mat, index, values, False)
-        for b in range(B):
-            if t >= lengths[b]:
-                gamma[b, t] = 0.0
-                w[b, t] = 0.0
-                x[b] = 0.0
-                continue
-            if t == lengths[b] - 1:
-                beta[b] = 1.0
-            inv = 1.0 / scale[b, t]
-            for s in range(S):
-                gamma[b, t, s] = alpha[b, t, s] * beta[b, s]
-                v = emis[b, t, s] * beta[b, s] * inv
-                w[b, t, s] = v
-                x[b, s] = v
 
 
 def usable(*tensors: Tensor) -> bool:
@@ -168,21 +145,6 @@ def forward(init: Tensor, trans, emis: Tensor, lengths: Tensor,
     _forward(init.contiguous().numpy(), emis.contiguous().numpy(), lengths.contiguous().numpy(),
              *_operands(trans, emis.dtype, True), alpha.numpy(), scale.numpy())
     return (alpha if store else None), scale
-
-
-def backward(trans, emis: Tensor, scale: Tensor, alpha: Tensor,
-             lengths: Tensor) -> tuple[Tensor, Tensor]:
-    """Smoothed marginals gamma (B, T, S) and the pairwise weights w (B, T, S) of one pass.
-
-    gamma_t = alpha_t * beta_t and w_t = e_t * beta_t / c_t with the scaled backward messages
-    beta_t = P @ w_{t+1} (beta = 1 at a trajectory's last step); both are zero past the length.
-    """
-    gamma = torch.empty_like(alpha)
-    w = torch.empty_like(alpha)
-    _backward(emis.contiguous().numpy(), scale.contiguous().numpy(),
-              alpha.contiguous().numpy(), lengths.contiguous().numpy(),
-              *_operands(trans, emis.dtype, False), gamma.numpy(), w.numpy())
-    return gamma, w
 
 
 @_jit
@@ -382,23 +344,3 @@ def evidence_pass(init: Tensor, trans, ev_index: Tensor, ev_values: Tensor,
                    torch.finfo(dtype).max / S, n.numpy(), n0.numpy(), log_scale.numpy(),
                    unsafe.numpy())
     return log_scale, unsafe, (n if counts else None), (n0 if counts else None)
-
-
-def warm_up() -> None:
-    """Compile (or load from numba's on-disk cache, ``cache=True``) every kernel for float32 and
-    float64, on a 2-state chain: ``scripts/setup.sh`` runs it once, so that the first call of
-    a fresh install does not wait ~10 s for the compiler."""
-    from .operators import Dense, Sparse
-
-    for dtype in (torch.float32, torch.float64):
-        init = torch.full((1, 2), 0.5, dtype=dtype)
-        emis = torch.ones(1, 3, 2, dtype=dtype)
-        lengths = torch.tensor([3])
-        dense = Dense(torch.full((2, 2), 0.5, dtype=dtype))
-        sparse = Sparse(RowSparse(torch.tensor([[0], [1]]), torch.ones(2, 1, dtype=dtype)))
-        for trans in (dense, sparse):
-            alpha, scale = forward(init, trans, emis, lengths)
-            backward(trans, emis, scale, alpha, lengths)
-            evidence_pass(init, trans, torch.tensor([[0], [1]]), torch.ones(2, 1, dtype=dtype),
-                          torch.tensor([[0, -1, 1]]), lengths, 1e-30, True,
-                          torch.zeros(1, dtype=torch.bool))

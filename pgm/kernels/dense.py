@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .chain import KIND_BATCHED, KIND_SHARED, KIND_SPARSE, _jit, _operands, _times
+from .chain import KIND_BATCHED, KIND_SHARED, KIND_SPARSE, _jit, _operands, _times, empty
 
 __all__ = ["within_range", "shifted_exp", "backward_counts"]
 
@@ -79,11 +79,11 @@ def shifted_exp(log_obs: Tensor, lengths: Tensor) -> tuple[Tensor, Tensor]:
     x = log_obs.contiguous()
     shift = torch.empty(B, T, dtype=log_obs.dtype)
     zeros = _step_maxima(x.numpy(), lengths.contiguous().numpy(), shift.numpy())
+    emis = empty((B, T, S), x.dtype)
     if 2 * zeros > x.numel():
-        emis = torch.empty_like(x)
         _sparse_exp(x.numpy(), lengths.contiguous().numpy(), shift.numpy(), emis.numpy())
         return emis, shift
-    emis = torch.sub(x, shift[..., None])
+    torch.sub(x, shift[..., None], out=emis)
     emis.exp_()
     past = torch.arange(T) >= lengths[:, None]
     if bool(past.any()):
@@ -186,8 +186,8 @@ def backward_counts(trans, emis: Tensor, scale: Tensor, alpha: Tensor, lengths: 
     of each trajectory (inf if one is NaN; for the range check of :mod:`pgm.chain`). Arguments
     as in :func:`pgm.kernels.chain.backward`."""
     B, T, S = emis.shape
-    gamma = (alpha if in_place else torch.empty_like(alpha)) if marginals else \
-        torch.empty(0, 0, 0, dtype=emis.dtype)
+    gamma = (alpha if in_place else empty((B, T, S), emis.dtype)) if marginals else \
+        empty((0, 0, 0), emis.dtype)
     kind, mat, index, values = _operands(trans, emis.dtype, False)
     width = index.shape[1] if kind == KIND_SPARSE else S
     pairs = torch.zeros(S, width, dtype=emis.dtype)

@@ -256,6 +256,13 @@ def targets(results: dict[str, dict]) -> list[list[str]]:
                      f"log-lik {fmt_s(w['loglik_seconds'])} s, posterior "
                      f"{fmt_s(w['posterior_seconds'])} s",
                      _verdict(w["posterior_seconds"] < 2 and w["loglik_seconds"] < 2)])
+        if "estep_memory_arrays" in w:
+            memory = w["estep_memory_arrays"]
+            counts_only = memory["expected_counts, numba (counts only)"]
+            rows.append(["W2: the dense-evidence E-step holds at most alpha and the evidence "
+                         "(<= 3 (B, T, S) arrays beyond its input)",
+                         "; ".join(f"{k} {v:.1f}" for k, v in memory.items())
+                         + " arrays beyond the input", _verdict(counts_only <= 3)])
     return rows + _peer_targets(results, m("W2"))
 
 

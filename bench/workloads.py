@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+import pgm
+
 from . import engines as E
 from ._timing import Phase, Timing, measure
 from .estimators import ESTIMATOR_WORKLOADS
@@ -226,6 +228,29 @@ def _w2_per_step(r: Result, cfg: Config, p: ChainProblem, timings: dict[str, Tim
         lambda: E.ours_loglik(p, "auto", T=prof_T), prof_T)
 
 
+def _w2_memory(r: Result, p: ChainProblem) -> None:
+    """Peak memory of the dense-evidence E-step beyond its input, in (B, T, S) float64 arrays:
+    numba's one-pass statistics (alpha only), with the marginals (written over alpha), and
+    torch's loops (gamma, w and the counts product: the E-step's memory before the one-pass
+    kernel)."""
+    args = p.potentials("auto", None, None)
+    array_mib = args[2].numel() * 8 / 2**20
+    runs = {"expected_counts, numba (counts only)": ("expected_counts", "numba"),
+            "forward_backward, numba (marginals)": ("forward_backward", "numba"),
+            "expected_counts, torch loops": ("expected_counts", "torch")}
+    out = {}
+    for label, (fn, backend) in runs.items():
+        memory: dict = {}
+        for _ in range(2):  # the second run: without first-call allocations
+            with Phase(memory, label):
+                result = getattr(pgm, fn)(*args, backend=backend)
+            del result
+        peak = memory[label]
+        out[label] = round((peak["peak"] - peak["start"]) / array_mib, 2)
+    r.info["E-step peak memory beyond the input, in (B, T, S) float64 arrays"] = out
+    r.metrics["estep_memory_arrays"] = out
+
+
 def w2(cfg: Config) -> dict:
     Ts = (1000, 3000, 10000) if cfg.quick else (10000, 30000, 100000)
     T_max = Ts[-1]
@@ -262,6 +287,7 @@ def w2(cfg: Config) -> dict:
         "dynamax_loglik_ratio": ratio(ll_case, "dynamax hmm_filter"),
         "dynamax_smoother_ratio": ratio(post_case, "dynamax hmm_smoother"),
         "dynamax_pairwise_ratio": ratio(post_case, "dynamax hmm_smoother + trans_probs")}
+    _w2_memory(r, p)
     r.note("Linear in T means a log-log slope of time against T within 1 +- 0.15 for both the "
            "log-likelihood and the posterior (T = " + ", ".join(map(str, Ts)) + ").")
     r.note(PEER_NOTE)

@@ -263,6 +263,12 @@ def targets(results: dict[str, dict]) -> list[list[str]]:
                          "(<= 3 (B, T, S) arrays beyond its input)",
                          "; ".join(f"{k} {v:.1f}" for k, v in memory.items())
                          + " arrays beyond the input", _verdict(counts_only <= 3)])
+    if (w := m("G1")) is not None:
+        rows.append(["GPU: the torch and scan backends on CUDA (issue 16, item 4)",
+                     ", ".join(f"{k} {fmt_ratio(v)} numba's CPU time"
+                               for k, v in w["ratios"].items()) if w["measured"] else
+                     "not measured: no CUDA device on this machine", "measured" if
+                     w["measured"] else "not measured"])
     return rows + _peer_targets(results, m("W2"))
 
 

@@ -25,6 +25,7 @@ from .harness import CallCounter, Config, Result, kind, log, ratio
 from .peer_rows import Share, hmm_peers, missing, run_peers
 from .peers import THREAD_RESETS, dynamax_flag_check, dynamax_peer, pomegranate_peer
 from .problems import ChainProblem, gridworld, renormalised
+from .workloads_gpu import g1
 from .workloads_scale import w3, w4
 
 #: the note every workload with dynamax/pomegranate rows carries
@@ -397,4 +398,4 @@ def w6(cfg: Config) -> dict:
 
 
 WORKLOAD_FUNCTIONS = {"W1": w1, "W2": w2, "W3": w3, "W4": w4, "W5": w5, "W6": w6,
-                      **ESTIMATOR_WORKLOADS}
+                      **ESTIMATOR_WORKLOADS, "G1": g1}

@@ -113,3 +113,26 @@ def test_sections_parse_and_a_failed_section_is_reported_not_hidden():
     ok = section_markdown({"name": "samplers", "command": "python -m bench.samplers",
                            "seconds": 3.0, "markdown": "| a |\n|---|\n| 1 |"})
     assert ok.startswith("## posterior samplers") and "(3 s)" in ok and ok.endswith("| 1 |")
+
+
+def test_gpu_rows_run_on_a_given_device_and_say_not_measured_without_one(monkeypatch):
+    """G1's code runs on the CPU here (the scan and torch's loops against numba: marginals
+    equal); with no CUDA device its rows are recorded as not measured, and the targets table
+    says so."""
+    from bench.harness import Config
+    from bench.report import targets
+    from bench.workloads_gpu import g1
+
+    data = g1(Config(quick=True, repeat=1), device="cpu")
+    assert [c["engine"] for c in data["cases"]] == [
+        f"{b} backend on cpu" for _ in range(2) for b in ("torch", "scan")]
+    for case in data["cases"]:
+        assert case["peers"][0]["checks"]["max |marginal diff|"] < 1e-12
+        assert case["peers"][0]["rel_diff"] < 1e-12
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    none = g1(Config(quick=True, repeat=1))
+    assert none["cases"] == [] and none["metrics"] == {"measured": False}
+    assert all("not measured: no CUDA device" in s for s in none["skipped"])
+    row = [t for t in targets({"G1": none}) if t[0].startswith("GPU")]
+    assert row == [["GPU: the torch and scan backends on CUDA (issue 16, item 4)",
+                    "not measured: no CUDA device on this machine", "not measured"]]

@@ -24,6 +24,8 @@ def warm_up() -> None:
     for dtype in (torch.float32, torch.float64):
         init = torch.full((1, 2), 0.5, dtype=dtype)
         emis, _ = shifted_exp(torch.zeros(1, 3, 2, dtype=dtype), torch.tensor([3]))
+        shifted_exp(torch.tensor([[[0.0, -torch.inf, -torch.inf]] * 3], dtype=dtype),
+                    torch.tensor([3]))  # mostly -inf: the entry-by-entry exp
         within_range(emis, 1.0)
         lengths = torch.tensor([3])
         dense = Dense(torch.full((2, 2), 0.5, dtype=dtype))

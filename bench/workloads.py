@@ -172,7 +172,9 @@ def w1(cfg: Config) -> dict:
 def _w2_runs(r: Result, cfg: Config, p: ChainProblem, Ts: tuple[int, ...]):
     """Our log-likelihood and posterior at each T, in interleaved rounds (not all runs of one
     T in a row, so that a burst of load from other jobs spreads over the lengths instead of
-    bending the fit in T). Returns {kind: {T: runs}} and the outputs at the largest T."""
+    bending the fit in T). Every timed call starts with no earlier output alive (holding the
+    last 80 MB posterior at the largest T only would make that T's call page in fresh memory
+    that the smaller ones reuse). Returns {kind: {T: runs}} and the outputs at the largest T."""
     runs: dict[str, dict[int, list[float]]] = {"log-likelihood": {}, "posterior": {}}
     results: dict[str, Any] = {}
     E.ours_loglik(p, "auto", T=Ts[0])  # warm-up
@@ -184,6 +186,7 @@ def _w2_runs(r: Result, cfg: Config, p: ChainProblem, Ts: tuple[int, ...]):
         start = time.perf_counter()
         for T in Ts:
             for what, fn in (("log-likelihood", E.ours_loglik), ("posterior", E.ours_posterior)):
+                results.pop(what, None)  # no earlier output alive during any timed call
                 with Phase(r.memory, f"ours {what} T={T}") if k == 0 else _nullcontext():
                     t0 = time.perf_counter()
                     out = fn(p, "auto", T=T)

@@ -11,7 +11,7 @@ at import time: the worker sets the thread count before torch and numpy load.
 """
 
 #: Workload names in run order; the functions are in ``bench.workloads.WORKLOAD_FUNCTIONS``.
-WORKLOADS = ("W1", "W2", "W3", "W4", "W5", "W6", "S1", "G1")
+WORKLOADS = ("W1", "W2", "W3", "W4", "W5", "W6", "S1", "G1", "C1")
 
 #: Sections for the second stage's estimators, each a module run as ``python -m bench.<name>``
 #: printing Markdown: name -> (title, its arguments, its ``--quick`` smoke version's).
@@ -37,4 +37,5 @@ TITLES = {
     "W6": "peers at S = 2500: 50x50 GridWorld, 10 trajectories x 1000 steps (log-likelihood)",
     "S1": "sampling: posterior paths (pgm.sample_paths) against the exact marginals",
     "G1": "GPU: the torch and scan backends on CUDA against numba on the CPU (W2, W4 S = 256)",
+    "C1": "first call: pgm demo on the kernels compiled at setup against an empty numba cache",
 }

@@ -263,6 +263,11 @@ def targets(results: dict[str, dict]) -> list[list[str]]:
                          "(<= 3 (B, T, S) arrays beyond its input)",
                          "; ".join(f"{k} {v:.1f}" for k, v in memory.items())
                          + " arrays beyond the input", _verdict(counts_only <= 3)])
+    if (w := m("C1")) is not None:
+        rows.append(["No first-call surprise: kernels compiled at setup (cold against warm "
+                     "pgm demo)", f"warm {fmt_s(w['warm_seconds'])} s, empty numba cache "
+                     f"{fmt_s(w['cold_seconds'])} s", _verdict(w["warm_seconds"]
+                                                                < w["cold_seconds"])])
     if (w := m("G1")) is not None:
         rows.append(["GPU: the torch and scan backends on CUDA (issue 16, item 4)",
                      ", ".join(f"{k} {fmt_ratio(v)} numba's CPU time"

@@ -27,6 +27,7 @@ from .peers import THREAD_RESETS, dynamax_flag_check, dynamax_peer, pomegranate_
 from .problems import ChainProblem, gridworld, renormalised
 from .workloads_gpu import g1
 from .workloads_scale import w3, w4
+from .workloads_start import c1
 
 #: the note every workload with dynamax/pomegranate rows carries
 PEER_NOTE = ("dynamax and pomegranate get our start vector, dense transition matrix and (B, T, "
@@ -401,4 +402,4 @@ def w6(cfg: Config) -> dict:
 
 
 WORKLOAD_FUNCTIONS = {"W1": w1, "W2": w2, "W3": w3, "W4": w4, "W5": w5, "W6": w6,
-                      **ESTIMATOR_WORKLOADS, "G1": g1}
+                      **ESTIMATOR_WORKLOADS, "G1": g1, "C1": c1}

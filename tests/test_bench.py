@@ -136,3 +136,17 @@ def test_gpu_rows_run_on_a_given_device_and_say_not_measured_without_one(monkeyp
     row = [t for t in targets({"G1": none}) if t[0].startswith("GPU")]
     assert row == [["GPU: the torch and scan backends on CUDA (issue 16, item 4)",
                     "not measured: no CUDA device on this machine", "not measured"]]
+
+
+@pytest.mark.slow
+def test_first_call_row_times_a_cold_and_a_warm_demo():
+    """C1 runs pgm demo in fresh processes; an empty numba cache compiles every kernel first."""
+    from bench.harness import Config
+    from bench.report import targets
+    from bench.workloads_start import c1
+
+    data = c1(Config(quick=True, repeat=1))
+    warm, cold = data["metrics"]["warm_seconds"], data["metrics"]["cold_seconds"]
+    assert cold > warm + 1.0  # compiling the kernels takes seconds
+    row = [t for t in targets({"C1": data}) if t[0].startswith("No first-call")]
+    assert row[0][2] == "met"

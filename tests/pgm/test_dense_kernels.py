@@ -74,10 +74,11 @@ def test_float32_statistics_match_float64():
     np.testing.assert_allclose(got.log_likelihood, ref.log_likelihood, rtol=1e-5)
 
 
-@pytest.mark.parametrize("gap", [355.0, 368.0])
+@pytest.mark.parametrize("gap", [353.8, 355.0, 368.0])
 def test_counts_of_overflowing_weights_are_redone_after_gamma_overwrote_alpha(gap):
-    """Some trajectories' weights overflow (they go to log space), the others are rerun on a
-    fresh forward pass, since the first pass wrote gamma over their alpha."""
+    """At gap 353.8 trajectories 0 and 2 have weights ~1e307, beyond finfo.max / (B T S), and
+    go to log space while trajectory 1 is rerun on a fresh forward pass (the first pass wrote
+    gamma over its alpha); at 355 and 368 the moves underflow and all go to log space."""
     log_init, log_trans, log_obs = tiny_moves_chain(gap)
     bf = brute_force_chain(log_init, log_trans, log_obs)
     for got in (pgm.expected_counts(log_init, log_trans, log_obs),

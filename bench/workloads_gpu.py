@@ -43,8 +43,9 @@ def _on(device: str, backend: str, args):
 def g1(cfg: Config, device: str | None = None) -> dict:
     """The G1 workload (module docstring); ``device`` defaults to CUDA when there is one."""
     device = device or ("cuda" if torch.cuda.is_available() else None)
-    r = Result("G1", cfg, f"forward-backward on {device or 'no GPU'}: W2's chain and W4's batch "
-                          f"(dense transitions), the {' and '.join(BACKENDS)} backends")
+    r = Result("G1", cfg, "no CUDA device: nothing to run" if device is None else
+               f"forward-backward on {device}: W2's chain and W4's batch (dense transitions), "
+               f"the {' and '.join(BACKENDS)} backends")
     if device is None:
         for backend in BACKENDS:
             r.skip(f"{backend} backend on CUDA", "not measured: no CUDA device on this machine")

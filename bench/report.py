@@ -248,33 +248,44 @@ def targets(results: dict[str, dict]) -> list[list[str]]:
                      f"{fmt_ratio(w['cmp_ratio_dense'])}",
                      _verdict(w["cmp_ratio_auto"] >= 50)])
     if (w := m("W2")) is not None:
-        linear = abs(w["exponent_loglik"] - 1) <= 0.15 and \
-            abs(w["exponent_posterior"] - 1) <= 0.15
-        rows.append(["W2: linear in T", f"exponents: log-lik {w['exponent_loglik']:.2f}, "
-                     f"posterior {w['exponent_posterior']:.2f}", _verdict(linear)])
-        rows.append([f"W2: {w['T_max']} steps < 2 s",
-                     f"log-lik {fmt_s(w['loglik_seconds'])} s, posterior "
-                     f"{fmt_s(w['posterior_seconds'])} s",
-                     _verdict(w["posterior_seconds"] < 2 and w["loglik_seconds"] < 2)])
-        if "estep_memory_arrays" in w:
-            memory = w["estep_memory_arrays"]
-            counts_only = memory["expected_counts, numba (counts only)"]
-            rows.append(["W2: the dense-evidence E-step holds at most alpha and the evidence "
-                         "(<= 3 (B, T, S) arrays beyond its input)",
-                         "; ".join(f"{k} {v:.1f}" for k, v in memory.items())
-                         + " arrays beyond the input", _verdict(counts_only <= 3)])
-    if (w := m("C1")) is not None:
+        rows += _w2_targets(w)
+    return rows + _first_call_and_gpu_targets(m("C1"), m("G1")) + _peer_targets(results, m("W2"))
+
+
+def _w2_targets(w: dict) -> list[list[str]]:
+    """W2's targets: linear in T, 10^5 steps in under 2 s, the E-step's peak memory."""
+    linear = abs(w["exponent_loglik"] - 1) <= 0.15 and abs(w["exponent_posterior"] - 1) <= 0.15
+    rows = [["W2: linear in T", f"exponents: log-lik {w['exponent_loglik']:.2f}, "
+             f"posterior {w['exponent_posterior']:.2f}", _verdict(linear)],
+            [f"W2: {w['T_max']} steps < 2 s", f"log-lik {fmt_s(w['loglik_seconds'])} s, "
+             f"posterior {fmt_s(w['posterior_seconds'])} s",
+             _verdict(w["posterior_seconds"] < 2 and w["loglik_seconds"] < 2)]]
+    if "estep_memory_arrays" in w:
+        memory = w["estep_memory_arrays"]
+        rows.append(["W2: the dense-evidence E-step holds at most alpha and the evidence "
+                     "(<= 3 (B, T, S) arrays beyond its input)",
+                     "; ".join(f"{k} {v:.1f}" for k, v in memory.items())
+                     + " arrays beyond the input",
+                     _verdict(memory["expected_counts, numba (counts only)"] <= 3)])
+    return rows
+
+
+def _first_call_and_gpu_targets(c1: dict | None, g1: dict | None) -> list[list[str]]:
+    """Issue 16's items 3 (no first-call surprise) and 4 (GPU rows, or why not measured)."""
+    rows = []
+    if c1 is not None:
         rows.append(["No first-call surprise: kernels compiled at setup (cold against warm "
-                     "pgm demo)", f"warm {fmt_s(w['warm_seconds'])} s, empty numba cache "
-                     f"{fmt_s(w['cold_seconds'])} s", _verdict(w["warm_seconds"]
-                                                                < w["cold_seconds"])])
-    if (w := m("G1")) is not None:
+                     "pgm demo)", f"warm {fmt_s(c1['warm_seconds'])} s, empty numba cache "
+                     f"{fmt_s(c1['cold_seconds'])} s",
+                     _verdict(c1["warm_seconds"] < c1["cold_seconds"])])
+    if g1 is not None:
         rows.append(["GPU: the torch and scan backends on CUDA (issue 16, item 4)",
-                     ", ".join(f"{k} {fmt_ratio(v)} numba's CPU time"
-                               for k, v in w["ratios"].items()) if w["measured"] else
-                     "not measured: no CUDA device on this machine", "measured" if
-                     w["measured"] else "not measured"])
-    return rows + _peer_targets(results, m("W2"))
+                     ", ".join(f"{k}: {fmt_ratio(v)} numba on the CPU"
+                               for k, v in g1["ratios"].items()) if g1["measured"] else
+                     "not measured: no CUDA device on this machine",
+                     "measured" if g1["measured"] else "not measured"])
+    return rows
+
 
 
 def _peer_targets(results: dict[str, dict], w2: dict | None) -> list[list[str]]:

@@ -202,8 +202,8 @@ def expected_counts(log_init, log_trans, log_obs, lengths=None, *,
     for row-sparse transitions (K states per symbol, K_P successors per state), O(K S) for
     dense ones, and O(total slots) memory, so a 10000-state grid costs what a 5-state chain
     does. On dense evidence the numba backend's backward pass
-    (:func:`pgm.kernels.backward_counts`) keeps alpha (B, T, S) and no other (B, T, S) array;
-    other backends run forward_backward's recursions.
+    (:func:`pgm.kernels.backward_counts`) needs alpha and the exponentiated evidence and no
+    other (B, T, S) array; other backends run forward_backward's recursions.
     """
     if isinstance(log_obs, SparseEvidence):
         return _sparse_statistics(log_init, log_trans, log_obs, lengths, True, True, backend)

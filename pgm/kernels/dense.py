@@ -2,12 +2,14 @@
 
 * :func:`within_range`: whether every entry is -inf or finite with ``|x| <= limit`` (the fast
   path of :func:`pgm.checks.log_potentials`: one read, no temporaries);
-* :func:`shifted_exp`: ``exp(log_obs - max_s log_obs)`` and the per-step maxima in one pass,
-  ones past each trajectory's length (what :func:`pgm.potentials.prepare` needs);
+* :func:`shifted_exp`: ``exp(log_obs - max_s log_obs)`` and the per-step maxima, ones past
+  each trajectory's length (what :func:`pgm.potentials.prepare` needs), skipping the -inf
+  entries where most are;
 * :func:`backward_counts`: the scaled backward pass that keeps only the EM statistics, the
   pairwise counts ``sum_{b,t} alpha_{t-1}[i] P[i, j] w_t[j]`` and the initial counts
-  ``sum_b gamma_0``, with no (B, T, S) output: the E-step then holds the evidence and alpha
-  instead of also gamma, w and their products (:func:`pgm.expected_counts`).
+  ``sum_b gamma_0``, and the marginals gamma only if asked (written over alpha): the E-step then
+  holds the evidence and alpha instead of also gamma, w and their products
+  (:func:`pgm.expected_counts`, :func:`pgm.forward_backward`).
 
 The recursions are those of :mod:`pgm.kernels.chain` (same scaling, same padding rules).
 """

@@ -41,6 +41,7 @@ def _run(quick: bool, cache: str | None = None) -> float:
 def c1(cfg: Config) -> dict:
     r = Result("C1", cfg, "pgm demo -q in a fresh process" + (" (4x4, 2 x 10)" if cfg.quick
                                                                else " (defaults)"))
+    _run(cfg.quick)  # untimed: fills the cache if the sources changed since setup
     warm = [_run(cfg.quick) for _ in range(max(cfg.repeat, 1))]
     with tempfile.TemporaryDirectory() as cache:
         cold = _run(cfg.quick, cache)

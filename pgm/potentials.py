@@ -102,16 +102,18 @@ def prepare(log_init, log_trans, log_obs, lengths) -> Chain:
     dtype = log_obs.dtype
     log_init, log_trans, init, init_shift, trans = prepare_potentials(
         log_init, log_trans, B, T, S, dtype)
-    compiled = kernels.usable(log_obs)
-    if not (compiled and kernels.within_range(log_obs, potential_limit(dtype, T))):
-        log_potentials(log_obs, "log_obs", T)  # (locates what is wrong)
+    # compiled: the range check in the read of the per-step maxima
+    maxima = kernels.step_maxima(log_obs, potential_limit(dtype, T)) \
+        if kernels.usable(log_obs) else None
+    if maxima is None:
+        log_potentials(log_obs, "log_obs", T)  # (raises, locating what is wrong, if anything is)
     lengths = lengths_of(lengths, B, T, log_obs.device)
     mask = torch.arange(T, device=log_obs.device) < lengths[:, None]
-    if compiled:  # one pass, ones past the lengths
-        emis, emis_shift = kernels.shifted_exp(log_obs, lengths)
+    if maxima is not None:  # ones past the lengths
+        emis, emis_shift = kernels.shifted_exp(log_obs, lengths, maxima)
     if not bool(mask.all()):
         log_obs = torch.where(mask[..., None], log_obs, torch.zeros((), dtype=dtype))
-    if not compiled:
+    if maxima is None:
         emis, emis_shift = _shifted_exp(log_obs, (-1,))
         emis_shift = emis_shift[..., 0]
     return Chain(init=init, init_shift=init_shift, trans=trans, emis=emis,

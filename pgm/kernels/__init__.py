@@ -9,9 +9,9 @@ import torch
 
 from ..sparse import RowSparse
 from .chain import evidence_pass, forward, usable
-from .dense import backward_counts, shifted_exp, within_range
+from .dense import backward_counts, shifted_exp, step_maxima
 
-__all__ = ["usable", "forward", "backward_counts", "evidence_pass", "shifted_exp", "within_range",
+__all__ = ["usable", "forward", "backward_counts", "evidence_pass", "shifted_exp", "step_maxima",
            "warm_up"]
 
 
@@ -23,11 +23,11 @@ def warm_up() -> None:
 
     for dtype in (torch.float32, torch.float64):
         init = torch.full((1, 2), 0.5, dtype=dtype)
-        emis, _ = shifted_exp(torch.zeros(1, 3, 2, dtype=dtype), torch.tensor([3]))
-        shifted_exp(torch.tensor([[[0.0, -torch.inf, -torch.inf]] * 3], dtype=dtype),
-                    torch.tensor([3]))  # mostly -inf: the entry-by-entry exp
-        within_range(emis, 1.0)
         lengths = torch.tensor([3])
+        for x in (torch.zeros(1, 3, 2, dtype=dtype),  # and mostly -inf, exp entry by entry:
+                  torch.tensor([[[0.0, -torch.inf, -torch.inf]] * 3], dtype=dtype)):
+            shifted_exp(x, lengths, step_maxima(x, 1.0))
+        emis = torch.ones(1, 3, 2, dtype=dtype)
         dense = Dense(torch.full((2, 2), 0.5, dtype=dtype))
         batched = Batched(torch.full((1, 2, 2), 0.5, dtype=dtype))
         sparse = Sparse(RowSparse(torch.tensor([[0], [1]]), torch.ones(2, 1, dtype=dtype)))

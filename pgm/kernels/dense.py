@@ -1,10 +1,10 @@
 """Compiled one-pass helpers for dense (B, T, S) evidence on CPU float32/float64 tensors.
 
-* :func:`within_range`: whether every entry is -inf or finite with ``|x| <= limit`` (the fast
-  path of :func:`pgm.checks.log_potentials`: one read, no temporaries);
-* :func:`shifted_exp`: ``exp(log_obs - max_s log_obs)`` and the per-step maxima, ones past
-  each trajectory's length (what :func:`pgm.potentials.prepare` needs), skipping the -inf
-  entries where most are;
+* :func:`step_maxima`: the per-step maxima of ``log_obs`` in one read that also checks that
+  every entry is -inf or finite with ``|x| <= limit`` (the fast path of
+  :func:`pgm.checks.log_potentials`: no temporaries);
+* :func:`shifted_exp`: ``exp(log_obs - max_s log_obs)``, ones past each trajectory's length
+  (what :func:`pgm.potentials.prepare` needs), skipping the -inf entries where most are;
 * :func:`backward_counts`: the scaled backward pass that keeps only the EM statistics, the
   pairwise counts ``sum_{b,t} alpha_{t-1}[i] P[i, j] w_t[j]`` and the initial counts
   ``sum_b gamma_0``, and the marginals gamma only if asked (written over alpha): the E-step then
@@ -22,42 +22,39 @@ from torch import Tensor
 
 from .chain import KIND_BATCHED, KIND_SHARED, KIND_SPARSE, _jit, _operands, _times, empty
 
-__all__ = ["within_range", "shifted_exp", "backward_counts"]
+__all__ = ["step_maxima", "shifted_exp", "backward_counts"]
 
 #: rows of (alpha_{t-1}, w_t) pairs gathered before one (S, n) x (n, S) BLAS product
 _BLOCK = 256
 
 
 @_jit
-def _within_range(x, limit):
-    """True iff every entry of the flat array ``x`` is -inf or has ``|x| <= limit``."""
-    for v in x:
-        if not (abs(v) <= limit) and v != -np.inf:  # NaN fails the comparison
-            return False
-    return True
-
-
-def within_range(x: Tensor, limit: float) -> bool:
-    """Whether every entry of the CPU float tensor ``x`` is -inf or finite with |x| <= limit."""
-    return bool(_within_range(x.contiguous().reshape(-1).numpy(), limit))
-
-
-@_jit
-def _step_maxima(x, lengths, shift):
-    """shift[b, t] = max_s x[b, t, s] (0 if -inf, and past the length); returns how many
-    entries within the lengths are -inf."""
+def _step_maxima(x, shift, limit):
+    """shift[b, t] = max_s x[b, t, s] (0 if -inf). Returns how many entries are -inf, or -1 as
+    soon as one is neither -inf nor within ``|x| <= limit`` (NaN fails the comparison)."""
     B, T, S = x.shape
     zeros = 0
     for b in range(B):
         for t in range(T):
             m = -np.inf
-            if t < lengths[b]:
-                for s in range(S):
-                    v = x[b, t, s]
-                    m = max(m, v)
-                    zeros += v == -np.inf
+            for s in range(S):
+                v = x[b, t, s]
+                if not (abs(v) <= limit) and v != -np.inf:
+                    return -1
+                m = max(m, v)
+                zeros += v == -np.inf
             shift[b, t] = 0.0 if m == -np.inf else m
     return zeros
+
+
+def step_maxima(log_obs: Tensor, limit: float) -> tuple[Tensor, int] | None:
+    """The per-step maxima (B, T) of ``log_obs`` (0 where -inf) and its number of -inf
+    entries, in one read that also checks the range of every entry: None if some entry is NaN,
+    +inf or finite beyond ``|x| <= limit``."""
+    B, T, S = log_obs.shape
+    shift = torch.empty(B, T, dtype=log_obs.dtype)
+    zeros = _step_maxima(log_obs.contiguous().numpy(), shift.numpy(), limit)
+    return None if zeros < 0 else (shift, zeros)
 
 
 @_jit
@@ -72,22 +69,23 @@ def _sparse_exp(x, lengths, shift, out):
                     0.0 if v == -np.inf else np.exp(v - shift[b, t]))
 
 
-def shifted_exp(log_obs: Tensor, lengths: Tensor) -> tuple[Tensor, Tensor]:
-    """emis (B, T, S) = exp(log_obs - shift) and shift (B, T) = max_s log_obs (0 where that
-    is -inf); emis = 1 and shift = 0 past ``lengths`` (B,). ``log_obs`` must be validated
-    (no NaN or +inf). Mostly -inf evidence (as when observations rule out most states) is
-    exponentiated entry by entry, skipping the zeros; otherwise by torch's vectorised exp."""
+def shifted_exp(log_obs: Tensor, lengths: Tensor, maxima: tuple[Tensor, int]
+                ) -> tuple[Tensor, Tensor]:
+    """emis (B, T, S) = exp(log_obs - shift) and shift (B, T), from the validated ``log_obs``'s
+    :func:`step_maxima`; emis = 1 and shift = 0 past ``lengths`` (B,). Mostly -inf evidence
+    (as when observations rule out most states) is exponentiated entry by entry, skipping the
+    zeros; otherwise by torch's vectorised exp."""
     B, T, S = log_obs.shape
     x = log_obs.contiguous()
-    shift = torch.empty(B, T, dtype=log_obs.dtype)
-    zeros = _step_maxima(x.numpy(), lengths.contiguous().numpy(), shift.numpy())
+    shift, zeros = maxima
+    past = torch.arange(T) >= lengths[:, None]
+    shift = shift.masked_fill(past, 0.0)
     emis = empty((B, T, S), x.dtype)
     if 2 * zeros > x.numel():
         _sparse_exp(x.numpy(), lengths.contiguous().numpy(), shift.numpy(), emis.numpy())
         return emis, shift
     torch.sub(x, shift[..., None], out=emis)
     emis.exp_()
-    past = torch.arange(T) >= lengths[:, None]
     if bool(past.any()):
         emis[past] = 1.0
     return emis, shift

@@ -98,7 +98,7 @@ def test_shifted_exp_equals_torch_with_ones_past_the_lengths(ruled_out):
     x[0, 1] = -torch.inf  # an impossible step: shift 0, zeros
     x[1, 2, 1:] = -torch.inf
     lengths = torch.tensor([5, 3, 1])
-    emis, shift = kernels.shifted_exp(x, lengths)
+    emis, shift = kernels.shifted_exp(x, lengths, kernels.step_maxima(x, 1e300))
     mask = torch.arange(5) < lengths[:, None]
     ref, ref_shift = _shifted_exp(torch.where(mask[..., None], x, 0.0), (-1,))
     np.testing.assert_allclose(emis, ref, rtol=1e-15, atol=0)
@@ -108,10 +108,10 @@ def test_shifted_exp_equals_torch_with_ones_past_the_lengths(ruled_out):
 
 @pytest.mark.parametrize("bad, ok", [(float("nan"), False), (float("inf"), False),
                                      (-float("inf"), True), (1e300, False), (-1e3, True)])
-def test_within_range_accepts_only_minus_inf_and_bounded_entries(bad, ok):
+def test_the_maxima_pass_accepts_only_minus_inf_and_bounded_entries(bad, ok):
     x = torch.zeros(2, 3, 4, dtype=torch.float64)
     x[1, 2, 3] = bad
-    assert kernels.within_range(x, 1e10) is ok
+    assert (kernels.step_maxima(x, 1e10) is not None) is ok
 
 
 def test_bad_evidence_is_still_located():

@@ -141,7 +141,35 @@ def write_markdown(path: Path, results: dict[str, dict], meta: dict,
     lines += [section_markdown(sec) + "\n" for sec in meta.get("sections", [])]
     if notes is not None:
         lines += [notes.read_text().rstrip(), ""]
-    path.write_text("\n".join(lines).rstrip() + "\n")
+    _write(path, "\n".join(lines).rstrip() + "\n")
+
+
+def _write(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (a reader, or a run cut off, never leaves half)."""
+    from pgm.files import atomic_write
+
+    atomic_write(path, lambda f: f.write(text.encode()))
+
+
+def _check_paths(ap: argparse.ArgumentParser, args) -> None:
+    """Refuse now, before any measuring, the paths that would fail only at the end of a long
+    run: a --notes or --from-json file that is not there, an output that cannot be written (a
+    missing directory of --output or --save-json is created: build/ is not in a fresh clone)."""
+    from pgm.errors import ModelError
+    from pgm.files import check_output
+
+    inputs = [p for p in [args.notes, *(args.from_json or [])] if p is not None]
+    for path in inputs:
+        if not path.is_file():
+            ap.error(f"{path} is not a file")
+    for path, what in ((args.save_json, "--save-json"), (args.output, "--output")):
+        if path is None:
+            continue
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            check_output(path, what=what, inputs=inputs)
+        except (OSError, ModelError) as e:
+            ap.error(f"{what}: {e}")
 
 
 def _load(paths: list[Path]) -> dict:
@@ -178,7 +206,7 @@ def _measure(args, names: list[str], argv: list[str] | None) -> dict:
             print(format_text(one[name]), flush=True)
         raw["rounds"].append(one)
         if args.save_json:
-            args.save_json.write_text(json.dumps(raw))
+            _write(args.save_json, json.dumps(raw))
     for name in args.section_names:
         print(f"-- section {name}", file=sys.stderr, flush=True)
         meta.setdefault("sections", []).append(run_section(name, args.quick, args.timeout))
@@ -186,7 +214,7 @@ def _measure(args, names: list[str], argv: list[str] | None) -> dict:
     meta["load_average_end"] = os.getloadavg()
     meta["seconds"] = time.perf_counter() - start
     if args.save_json:
-        args.save_json.write_text(json.dumps(raw))
+        _write(args.save_json, json.dumps(raw))
     return raw
 
 
@@ -227,6 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [w for w in names if w not in WORKLOADS]
     if unknown:
         ap.error(f"unknown workload(s) {unknown}; choose from {list(WORKLOADS)}")
+    _check_paths(ap, args)
 
     from .report import format_text, merge_rounds, targets, text_table
 

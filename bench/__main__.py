@@ -218,7 +218,7 @@ def _measure(args, names: list[str], argv: list[str] | None) -> dict:
     return raw
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--only", default=",".join(WORKLOADS),
@@ -245,6 +245,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sections", default=",".join(SECTIONS),
                     help="comma-separated estimator sections run after the workloads, each "
                          "as python -m bench.<name> ('none' for none; default: %(default)s)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _parser()
     args = ap.parse_args(argv)
     try:
         args.section_names = parse_sections(args.sections)

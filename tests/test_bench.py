@@ -150,3 +150,33 @@ def test_first_call_row_times_a_cold_and_a_warm_demo():
     assert cold > warm + 1.0  # compiling the kernels takes seconds
     row = [t for t in targets({"C1": data}) if t[0].startswith("No first-call")]
     assert row[0][2] == "met"
+
+
+def test_bad_paths_are_refused_before_measuring_and_output_directories_are_made(
+        tmp_path, monkeypatch, capsys):
+    import bench.__main__ as cli
+
+    def measure(*args):
+        raise AssertionError("measured although a path was bad")
+
+    monkeypatch.setattr(cli, "_measure", measure)
+    quick = ["--only", "none", "--sections", "none"]
+    cases = [(["--notes", str(tmp_path / "missing.md")], "missing.md is not a file"),
+             (["--output", str(tmp_path)], "it exists and is a directory"),
+             (["--save-json", str(tmp_path)], "--save-json")]
+    for extra, message in cases:
+        with pytest.raises(SystemExit) as e:
+            cli.main(quick + extra)
+        assert e.value.code == 2 and message in capsys.readouterr().err
+    notes = tmp_path / "notes.md"
+    notes.write_text("## my notes\n")
+    with pytest.raises(SystemExit):
+        cli.main(quick + ["--notes", str(notes), "--output", str(notes)])
+    assert "same file as the input" in capsys.readouterr().err
+    assert notes.read_text() == "## my notes\n"
+    monkeypatch.undo()
+    raw, out = tmp_path / "new" / "dir" / "raw.json", tmp_path / "other" / "B.md"
+    assert cli.main(quick + ["--save-json", str(raw), "--output", str(out), "--notes",
+                             str(notes)]) == 0
+    assert '"rounds": [{}]' in raw.read_text()
+    assert out.read_text().rstrip().endswith("## my notes")

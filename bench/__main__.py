@@ -145,7 +145,8 @@ def write_markdown(path: Path, results: dict[str, dict], meta: dict,
 
 
 def _write(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (a reader, or a run cut off, never leaves half)."""
+    """Write ``text`` to ``path`` atomically: a reader never sees half a file, nor does a run cut
+    off leave one."""
     from pgm.files import atomic_write
 
     atomic_write(path, lambda f: f.write(text.encode()))

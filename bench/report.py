@@ -287,7 +287,6 @@ def _first_call_and_gpu_targets(c1: dict | None, g1: dict | None) -> list[list[s
     return rows
 
 
-
 def _peer_targets(results: dict[str, dict], w2: dict | None) -> list[list[str]]:
     """The targets against dynamax and pomegranate (issue 16)."""
     rows = []

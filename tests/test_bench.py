@@ -163,7 +163,7 @@ def test_bad_paths_are_refused_before_measuring_and_output_directories_are_made(
     quick = ["--only", "none", "--sections", "none"]
     cases = [(["--notes", str(tmp_path / "missing.md")], "missing.md is not a file"),
              (["--output", str(tmp_path)], "it exists and is a directory"),
-             (["--save-json", str(tmp_path)], "--save-json")]
+             (["--save-json", str(tmp_path)], "--save-json: cannot write")]
     for extra, message in cases:
         with pytest.raises(SystemExit) as e:
             cli.main(quick + extra)

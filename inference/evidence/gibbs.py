@@ -13,7 +13,7 @@ import math
 import torch
 
 from ..samplers.collapsed import compiled_prior, sweep
-from ..samplers.posterior import streams  # noqa: F401  (the estimators draw their chains from it)
+from ..samplers.posterior import streams  # (re-exported: the estimators draw their chains from it)
 from ..samplers.support import supported
 from .priors import Normalised, _inner, log_prior_many
 

@@ -223,7 +223,8 @@ def test_chain_functions(case, num, gen, impossible):
             # a sample never passes through a zero-probability state or transition
             lo = torch.as_tensor(np.asarray(case.log_obs, dtype=np.float64))
             li = torch.as_tensor(np.asarray(case.log_init, dtype=np.float64)).expand(B, S)
-            lt = torch.as_tensor(np.asarray(case.log_trans, dtype=np.float64))
+            dense = case.log_trans if case.dense_trans is None else case.dense_trans
+            lt = torch.as_tensor(np.asarray(dense, dtype=np.float64))  # (RowSparse: its dense twin)
             for n in range(paths.shape[0]):
                 for b in range(B):
                     p = paths[n, b, : int(lengths[b])]

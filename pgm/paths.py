@@ -11,7 +11,7 @@ from .checks import integer
 from .draws import categorical
 from .errors import ModelError
 from .logspace import log_forward
-from .potentials import Chain, prepare, unsafe
+from .potentials import Chain, prepare, shift_total, unsafe
 
 __all__ = ["MAX_SAMPLED_ENTRIES", "sample_paths", "viterbi"]
 
@@ -37,10 +37,14 @@ def viterbi(log_init, log_trans, log_obs, lengths=None, *,
     all_valid = mask.all(0).tolist()
     identity = torch.arange(S, device=mask.device).expand(B, S)
     back = torch.empty(B, T, S, dtype=torch.long, device=mask.device)
-    delta = (chain.log_init + chain.log_obs[:, 0]).double()  # scores accumulate in float64
+    # scores accumulate in float64, less the shifts of prepare (added back at the end, as the
+    # log-likelihood adds them): huge potentials that cancel along a path keep small terms
+    obs = chain.log_obs.double() - chain.emis_shift.double()[..., None]
+    moves = chain.trans.step_shift(T).double()
+    delta = chain.log_init.double() - chain.init_shift.double()[:, None] + obs[:, 0]
     for t in range(1, T):
         best, arg = chain.log_trans.max_left(delta, t - 1)
-        new = best + chain.log_obs[:, t]
+        new = best - moves[:, t - 1, None] + obs[:, t]
         if not all_valid[t]:
             valid = mask[:, t, None]
             new = torch.where(valid, new, delta)
@@ -48,6 +52,7 @@ def viterbi(log_init, log_trans, log_obs, lengths=None, *,
         back[:, t] = arg
         delta = new
     log_joint, state = delta.max(-1)
+    log_joint = log_joint + shift_total(chain)
     impossible = torch.isneginf(log_joint)
     if impossible.any():
         log_forward(chain.rows(impossible))  # raises with the first impossible step

@@ -162,9 +162,16 @@ def lost_potentials(init: Tensor, log_init: Tensor, trans: Transitions,
 
 
 def scaled_log_likelihood(chain: Chain, scale: Tensor) -> Tensor:
-    """(B,) float64 log p(y) = sum_t log c_t + the shifts of the evidence, init and moves."""
-    logs = torch.where(chain.mask, scale.double().log() + chain.emis_shift.double(), 0.0)
-    return logs.sum(-1) + chain.init_shift.double() + chain.trans.shift_total(chain.lengths)
+    """(B,) float64 log p(y) = sum_t log c_t + the shifts of the evidence, init and moves
+    (:func:`shift_total`, summed apart: huge shifts that cancel do not swallow the log c_t)."""
+    return torch.where(chain.mask, scale.double().log(), 0.0).sum(-1) + shift_total(chain)
+
+
+def shift_total(chain: Chain) -> Tensor:
+    """(B,) float64 sum of what :func:`prepare` subtracted along each trajectory: the shift of
+    the initial potentials, of the evidence at each step within the length, of each move."""
+    emis = torch.where(chain.mask, chain.emis_shift.double(), 0.0).sum(-1)
+    return emis + chain.init_shift.double() + chain.trans.shift_total(chain.lengths)
 
 
 def last(x: Tensor, lengths: Tensor) -> Tensor:

@@ -51,6 +51,37 @@ def test_viterbi_scores_accumulate_in_float64_for_float32_inputs():
     assert abs(float(low - exact)) / abs(float(exact)) < 2e-7
 
 
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_viterbi_and_the_likelihood_agree_when_huge_potentials_cancel_along_every_path(backend):
+    """Evidence of +1e300 at one step and -1e300 at the next cancels on every path. Summing the
+    path potentials in float64 loses the small terms (the shifts of the other steps round away
+    against 1e300), so log p(y) and max_s log p(s, y) are each known only to that resolution;
+    their difference, log p(best path | y), is not, and must be exact: Viterbi had summed the
+    huge terms with the small ones in another order than the likelihood and returned a log
+    joint above it (0 against -2 on a one-state chain: the fuzzer found it). Reference: every
+    path's log potential without the cancelling pair, summed by math.fsum."""
+    import itertools
+
+    log_init = torch.tensor([-0.3, -1.4], dtype=torch.float64)
+    log_trans = torch.tensor([[-0.2, -1.7], [-2.3, -0.1]], dtype=torch.float64)
+    log_obs = torch.tensor([[[-0.5, -1.0], [1e300, 1e300], [-1e300, -1e300], [-0.7, -0.2]]],
+                           dtype=torch.float64)
+    scores = {}
+    for path in itertools.product(range(2), repeat=4):
+        terms = [float(log_init[path[0]]), float(log_obs[0, 0, path[0]]),
+                 float(log_obs[0, 3, path[3]])]
+        terms += [float(log_trans[i, j]) for i, j in zip(path[:-1], path[1:], strict=True)]
+        scores[path] = math.fsum(terms)
+    best = max(scores, key=scores.get)
+    top = scores[best]
+    exact = top + math.log(sum(math.exp(v - top) for v in scores.values()))
+    paths, log_joint = pgm.viterbi(log_init, log_trans, log_obs, backend=backend)
+    ll = pgm.log_likelihood(log_init, log_trans, log_obs, backend=backend)
+    assert tuple(paths[0].tolist()) == best
+    assert float(log_joint) <= float(ll)
+    assert math.isclose(float(log_joint - ll), top - exact, rel_tol=1e-12)
+
+
 def test_sparse_evidence_log_likelihood_is_summed_without_drift():
     """20,000 steps through the compiled sparse-evidence pass against a reference: the same
     scaled recursion in NumPy float64 with the per-step log normalisers summed by math.fsum."""

@@ -39,12 +39,12 @@ def viterbi(log_init, log_trans, log_obs, lengths=None, *,
     back = torch.empty(B, T, S, dtype=torch.long, device=mask.device)
     # scores accumulate in float64, less the shifts of prepare (added back at the end, as the
     # log-likelihood adds them): huge potentials that cancel along a path keep small terms
-    obs = chain.log_obs.double() - chain.emis_shift.double()[..., None]
-    moves = chain.trans.step_shift(T).double()
-    delta = chain.log_init.double() - chain.init_shift.double()[:, None] + obs[:, 0]
+    shift, moves = chain.emis_shift.double(), chain.trans.step_shift(T).double()
+    delta = chain.log_init.double() - chain.init_shift.double()[:, None] \
+        + (chain.log_obs[:, 0].double() - shift[:, :1])
     for t in range(1, T):
         best, arg = chain.log_trans.max_left(delta, t - 1)
-        new = best - moves[:, t - 1, None] + obs[:, t]
+        new = best - moves[:, t - 1, None] + (chain.log_obs[:, t].double() - shift[:, t, None])
         if not all_valid[t]:
             valid = mask[:, t, None]
             new = torch.where(valid, new, delta)
